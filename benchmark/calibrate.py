@@ -1,0 +1,68 @@
+"""Calibration of the flocking environment: success, return, collisions and flock breaks of hand-made policies.
+
+    python benchmark/calibrate.py --episodes 1000 --n-agents 4
+
+Prints a markdown table (the one in docs/flocking_env.md). Each policy acts on each agent's own observation.
+"""
+
+import argparse
+import os
+import sys
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import flocking_env  # noqa: E402
+
+
+def evaluate(policy, episodes, n_agents=4, seed=0, num_envs=250, **env_kwargs):
+    """Run `episodes` episodes (num_envs at a time) and return a dict of per-episode arrays."""
+    env = flocking_env.make_vec_env(flocking_env.ENV_ID, num_envs, seed, dict(n_agents=n_agents, **env_kwargs))
+    config = env.core.config
+    rng = np.random.default_rng(seed)
+    obs = env.reset()
+    stats = {"return": [], "length": [], "success": [], "collisions": [], "flock_broken": [], "timeout_clean": []}
+    while len(stats["success"]) < episodes:
+        if policy is flocking_env.random_policy:
+            actions = policy(obs, n_agents, config, rng=rng)
+        else:
+            actions = policy(obs, n_agents, config)
+        obs, _, _, truncations, infos = env.step(actions)
+        ep = infos["episode"]
+        for e in np.flatnonzero(ep["done"]):
+            stats["return"].append(ep["return"][e].mean())
+            stats["length"].append(ep["length"][e])
+            stats["success"].append(ep["success"][e])
+            stats["collisions"].append(ep["collisions"][e])
+            stats["flock_broken"].append(ep["flock_broken"][e])
+            stats["timeout_clean"].append(truncations[e, 0] and ep["collisions"][e] == 0 and not ep["flock_broken"][e])
+    return {k: np.asarray(v[:episodes], dtype=np.float64) for k, v in stats.items()}
+
+
+POLICIES = {
+    "random": flocking_env.random_policy,
+    "greedy": flocking_env.greedy_policy,
+    "potential field": flocking_env.potential_field_policy,
+}
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=1000)
+    parser.add_argument("--n-agents", type=int, default=4)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    print(f"n_agents = {args.n_agents}, {args.episodes} episodes per policy, seed {args.seed}\n")
+    print("| policy | success rate | mean return (per agent) | collisions / episode | episodes with a collision "
+          "| episodes with a flock break | timeouts without collision or break | mean length |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, policy in POLICIES.items():
+        s = evaluate(policy, args.episodes, args.n_agents, args.seed)
+        ci = 1.96 * np.sqrt(s["success"].mean() * (1 - s["success"].mean()) / len(s["success"]))
+        print(f"| {name} | {100 * s['success'].mean():.1f}% +- {100 * ci:.1f} | {s['return'].mean():.2f} "
+              f"| {s['collisions'].mean():.2f} | {100 * (s['collisions'] > 0).mean():.1f}% "
+              f"| {100 * s['flock_broken'].mean():.1f}% | {100 * s['timeout_clean'].mean():.1f}% | {s['length'].mean():.1f} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,654 @@
+"""Flocking navigation: n agents must reach a target disc together, keeping the flock and avoiding collisions.
+
+A PettingZoo environment written for the MH-MARL reference implementations (see docs/flocking_env.md for the
+environment card: every constant, every reward term, the observation layout, the calibration and the speed tables).
+
+- `FlockingCore` is the batched simulator: one `step` advances E environments x n agents with numpy array operations.
+- `parallel_env(**kwargs)` is the PettingZoo `ParallelEnv`, a thin view of a core with E = 1; `env(**kwargs)` is
+  its AEC form (PettingZoo's converter).
+- `make_vec_env(env_id, num_envs, seed, env_kwargs)` is what the training scripts use: arrays shaped
+  (num_envs, n_agents, ...) with autoreset, the final observation of finished episodes and per-episode statistics,
+  for this environment (batched core) or any PettingZoo parallel env with Box spaces (stacked copies).
+- `potential_field_policy` and `greedy_policy` are hand-made policies on each agent's own observation.
+- `save_video(frames, path)` writes rendered frames to a GIF or an MP4.
+
+Agents are 2-D double-integrator points. Each step (semi-implicit Euler, dt), with w ~ N(0, accel_noise^2 I) a gust:
+    a = a_max * clip(action, -1, 1) + w;  v <- (1 - damping dt) v + a dt;  v <- v * min(1, v_max / |v|);  p <- p + v dt
+Out-of-bound actions are clipped to [-1, 1]; actions of the wrong shape, NaN or inf raise ValueError. Agents do not
+bounce off each other: a contact is only counted and penalised.
+"""
+
+import dataclasses
+import importlib
+import json
+from dataclasses import dataclass
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+from pettingzoo.utils.conversions import parallel_to_aec_wrapper
+
+ENV_ID = "flocking_v0"
+
+
+@dataclass(frozen=True)
+class FlockingConfig:
+    """Every constant of the environment (docs/flocking_env.md explains how they were calibrated)."""
+
+    n_agents: int = 4
+    """number of agents (>= 2)"""
+    max_cycles: int = 100
+    """steps before truncation (10 s of simulated time with dt = 0.1)"""
+    dt: float = 0.1
+    """integration step (s)"""
+    agent_radius: float = 0.05
+    """agents are discs of this radius; two collide when their centres are closer than 2 * agent_radius"""
+    max_accel: float = 2.0
+    """acceleration of a full action, a_max (m/s^2)"""
+    max_speed: float = 1.0
+    """speed cap v_max (m/s)"""
+    damping: float = 0.25
+    """linear velocity damping (1/s): v <- (1 - damping dt) v + a dt"""
+    accel_noise: float = 1.0
+    """std of a Gaussian disturbance added to each agent's acceleration every step, per axis (m/s^2): gusts"""
+    spawn_spacing: float = 0.3
+    """distance between neighbours of the starting lattice (m)"""
+    spawn_jitter: float = 0.05
+    """uniform jitter added to each starting position, per axis (m)"""
+    flock_radius: float = 0.7
+    """two agents are linked when closer than this; the flock is broken when the link graph is disconnected (m)"""
+    target_radius: float = 0.25
+    """radius of the target disc for 4 agents; it scales with sqrt(n_agents / 4) so it always holds the flock (m)"""
+    target_distance_min: float = 2.0
+    """minimum distance of the target centre from the flock centre at reset (m)"""
+    target_distance_max: float = 3.0
+    """maximum distance of the target centre from the flock centre at reset (m)"""
+    progress_coef: float = 1.0
+    """reward per metre of progress toward the target disc"""
+    collision_penalty: float = 1.0
+    """penalty per step for each other agent an agent is in contact with"""
+    flock_penalty: float = 0.5
+    """penalty per step, times the fraction of the other agents an agent is not connected to"""
+    success_bonus: float = 5.0
+    """bonus every agent gets on the step the episode succeeds"""
+    sensing_radius: float | None = None
+    """None: every agent sees all others; a distance: others farther than it are zeroed and flagged unseen"""
+    render_mode: str | None = None
+    """None or "rgb_array\""""
+    render_size: int = 400
+    """side of the rendered square frame (pixels)"""
+
+    def __post_init__(self):
+        if isinstance(self.n_agents, bool) or not isinstance(self.n_agents, (int, np.integer)) or self.n_agents < 2:
+            raise ValueError(f"n_agents must be an integer >= 2, got {self.n_agents!r}")
+        if isinstance(self.max_cycles, bool) or not isinstance(self.max_cycles, (int, np.integer)) or self.max_cycles < 1:
+            raise ValueError(f"max_cycles must be an integer >= 1, got {self.max_cycles!r}")
+        positive = ["dt", "agent_radius", "max_accel", "max_speed", "spawn_spacing", "flock_radius", "target_radius"]
+        positive += ["target_distance_min", "render_size"]
+        for name in positive:
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        non_negative = ["damping", "accel_noise", "spawn_jitter", "progress_coef", "collision_penalty", "flock_penalty", "success_bonus"]
+        for name in non_negative:
+            value = getattr(self, name)
+            if not np.isfinite(value) or value < 0:
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        if self.target_distance_max < self.target_distance_min:
+            raise ValueError("target_distance_max must be >= target_distance_min")
+        if self.sensing_radius is not None and not (np.isfinite(self.sensing_radius) and self.sensing_radius > 0):
+            raise ValueError(f"sensing_radius must be None or a finite number > 0, got {self.sensing_radius!r}")
+        if self.render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {self.render_mode!r}")
+
+    @classmethod
+    def from_kwargs(cls, **kwargs):
+        valid = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(kwargs) - set(valid))
+        if unknown:
+            raise TypeError(f"unknown flocking_env argument(s) {unknown}; valid ones are {valid}")
+        return cls(**kwargs)
+
+    @property
+    def scaled_target_radius(self):
+        return self.target_radius * np.sqrt(self.n_agents / 4.0)
+
+    @property
+    def obs_dim(self):
+        per_other = 5 if self.sensing_radius is not None else 4
+        return 4 + per_other * (self.n_agents - 1)
+
+
+def spawn_offsets(n_agents, spacing):
+    """Centred positions of a square lattice holding n agents, row by row: (n_agents, 2)."""
+    cols = int(np.ceil(np.sqrt(n_agents)))
+    idx = np.arange(n_agents)
+    grid = np.stack([idx % cols, idx // cols], axis=-1).astype(np.float64) * spacing
+    return grid - grid.mean(axis=0)
+
+
+def connected_to(linked):
+    """Reachability in the link graph, batched: (..., n, n) bool -> (..., n, n) bool, by repeated squaring."""
+    n = linked.shape[-1]
+    reach = (linked | np.eye(n, dtype=bool)).astype(np.float32)
+    for _ in range(int(np.ceil(np.log2(max(n - 1, 1))))):
+        reach = np.minimum(reach @ reach, 1.0)
+    return reach > 0
+
+
+class FlockingCore:
+    """E flocking environments stepped together. Arrays: positions/velocities (E, n, 2), targets (E, 2)."""
+
+    def __init__(self, num_envs=1, config=None, seed=None):
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        self.config = config if config is not None else FlockingConfig()
+        self.num_envs = int(num_envs)
+        n = self.config.n_agents
+        self.n_agents = n
+        self.others_flat = np.array([j for i in range(n) for j in range(n) if j != i])  # (n (n-1),): the others of each i
+        self.self_flat = np.repeat(np.arange(n), n - 1)
+        self.off_diag = ~np.eye(n, dtype=bool)
+        self.obs_map = self._observation_map(n)
+        self.offsets = spawn_offsets(n, self.config.spawn_spacing)
+        self.rng = np.random.default_rng(seed)
+        shape = (self.num_envs, n)
+        self.positions = np.zeros(shape + (2,))
+        self.velocities = np.zeros(shape + (2,))
+        self.targets = np.zeros((self.num_envs, 2))
+        self.distances = np.zeros(shape)  # distance of each agent to the target disc (0 inside)
+        self.steps = np.zeros(self.num_envs, dtype=np.int64)
+        self.ever_collided = np.zeros(self.num_envs, dtype=bool)
+        self.ever_broken = np.zeros(self.num_envs, dtype=bool)
+        self._update_geometry()
+
+    @staticmethod
+    def _observation_map(n):
+        """Matrix W with [p_0, v_0, .., p_{n-1}, v_{n-1}, target] @ W = the n observations without sensing mask."""
+        width = 4 + 4 * (n - 1)
+        w = np.zeros((4 * n + 2, n * width))
+        for i in range(n):
+            col = i * width
+            w[4 * i + 2 : 4 * i + 4, col : col + 2] = np.eye(2)  # own velocity
+            w[4 * n :, col + 2 : col + 4] = np.eye(2)  # target centre ...
+            w[4 * i : 4 * i + 2, col + 2 : col + 4] -= np.eye(2)  # ... minus own position
+            for k, j in enumerate(j for j in range(n) if j != i):
+                block = col + 4 + 4 * k
+                w[4 * j : 4 * j + 4, block : block + 4] += np.eye(4)  # (p_j, v_j) ...
+                w[4 * i : 4 * i + 4, block : block + 4] -= np.eye(4)  # ... minus (p_i, v_i)
+        return w
+
+    def seed(self, seed):
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self, mask=None):
+        """Reset the environments where mask is True (all when None); returns observations (E, n, obs_dim)."""
+        cfg = self.config
+        mask = np.ones(self.num_envs, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        k = int(mask.sum())
+        if k:
+            angle = self.rng.uniform(0, 2 * np.pi, size=k)  # orientation of the starting lattice
+            rot = np.stack([np.cos(angle), -np.sin(angle), np.sin(angle), np.cos(angle)], axis=-1).reshape(k, 2, 2)
+            jitter = self.rng.uniform(-cfg.spawn_jitter, cfg.spawn_jitter, size=(k, self.n_agents, 2))
+            self.positions[mask] = np.einsum("kij,nj->kni", rot, self.offsets) + jitter
+            self.velocities[mask] = 0.0
+            heading = self.rng.uniform(0, 2 * np.pi, size=k)
+            dist = self.rng.uniform(cfg.target_distance_min, cfg.target_distance_max, size=k)
+            self.targets[mask] = np.stack([np.cos(heading), np.sin(heading)], axis=-1) * dist[:, None]
+            self.steps[mask] = 0
+            self.ever_collided[mask] = False
+            self.ever_broken[mask] = False
+            self._update_geometry()
+        return self.observations()
+
+    def _update_geometry(self):
+        cfg = self.config
+        delta = self.positions[:, None, :, :] - self.positions[:, :, None, :]  # (E, n, n, 2): p_j - p_i
+        pair_sq = np.einsum("eijk,eijk->eij", delta, delta)
+        self.collisions = (pair_sq < (2 * cfg.agent_radius) ** 2) & self.off_diag
+        self.linked = (pair_sq < cfg.flock_radius**2) & self.off_diag
+        self.reach = connected_to(self.linked)
+        to_target = self.targets[:, None, :] - self.positions
+        self.distances = np.maximum(np.sqrt(np.einsum("eik,eik->ei", to_target, to_target)) - cfg.scaled_target_radius, 0.0)
+        self.pair_sq = pair_sq
+
+    def observations(self):
+        """(E, n, obs_dim) float32: [own velocity, target centre - own position, per other agent j (index order):
+        p_j - p_i, v_j - v_i (and a seen flag when sensing_radius is set)]. The unmasked part is one linear map."""
+        cfg = self.config
+        state = np.concatenate([self.positions, self.velocities], axis=-1).reshape(self.num_envs, -1)  # (E, 4n)
+        obs = (np.concatenate([state, self.targets], axis=-1) @ self.obs_map).reshape(self.num_envs, self.n_agents, -1)
+        if cfg.sensing_radius is not None:
+            rel = obs[..., 4:].reshape(self.num_envs, self.n_agents, self.n_agents - 1, 4)
+            seen = (self.pair_sq[:, self.self_flat, self.others_flat] <= cfg.sensing_radius**2).reshape(rel.shape[:-1] + (1,))
+            obs = np.concatenate([obs[..., :4], np.concatenate([rel * seen, seen], axis=-1).reshape(rel.shape[:2] + (-1,))], -1)
+        return obs.astype(np.float32)
+
+    def step(self, actions):
+        """Advance every environment by one step.
+
+        actions: (E, n, 2), clipped to [-1, 1]. Returns observations (E, n, obs_dim), rewards (E, n),
+        terminated (E,), truncated (E,) and info: a dict of arrays, one reward term per key, plus contacts.
+        """
+        cfg = self.config
+        actions = np.asarray(actions, dtype=np.float64)
+        if actions.shape != (self.num_envs, self.n_agents, 2):
+            raise ValueError(f"actions must have shape {(self.num_envs, self.n_agents, 2)}, got {actions.shape}")
+        if not np.isfinite(actions).all():
+            env_idx, agent_idx, _ = np.argwhere(~np.isfinite(actions))[0]
+            raise ValueError(f"action of agent_{agent_idx} (env {env_idx}) is not finite: {actions[env_idx, agent_idx]}")
+        accel = cfg.max_accel * np.clip(actions, -1.0, 1.0)
+        if cfg.accel_noise > 0:
+            accel = accel + self.rng.normal(0.0, cfg.accel_noise, size=accel.shape)
+        velocities = (1.0 - cfg.damping * cfg.dt) * self.velocities + accel * cfg.dt
+        speed = np.sqrt(np.einsum("eik,eik->ei", velocities, velocities))[..., None]
+        self.velocities = velocities * np.minimum(1.0, cfg.max_speed / np.maximum(speed, 1e-12))
+        self.positions = self.positions + self.velocities * cfg.dt
+        previous_distances = self.distances
+        self._update_geometry()
+        self.steps += 1
+
+        contacts = self.collisions.sum(axis=-1)  # (E, n) other agents each agent touches
+        disconnected = (self.n_agents - self.reach.sum(axis=-1)) / (self.n_agents - 1)  # (E, n) fraction not reachable
+        broken = disconnected.max(axis=-1) > 0  # (E,)
+        self.ever_collided |= contacts.any(axis=-1)
+        self.ever_broken |= broken
+        inside = self.distances <= 0.0
+        success = inside.all(axis=-1) & ~self.ever_collided & ~self.ever_broken
+        info = {
+            "reward_progress": cfg.progress_coef * (previous_distances - self.distances),
+            "reward_collision": -cfg.collision_penalty * contacts,
+            "reward_flock": -cfg.flock_penalty * disconnected,
+            "reward_success": np.repeat(cfg.success_bonus * success[:, None], self.n_agents, axis=1).astype(np.float64),
+            "contacts": contacts,
+            "flock_broken": broken,
+            "inside": inside,
+            "is_success": success,
+        }
+        rewards = info["reward_progress"] + info["reward_collision"] + info["reward_flock"] + info["reward_success"]
+        terminated = success
+        truncated = (self.steps >= cfg.max_cycles) & ~terminated
+        return self.observations(), rewards.astype(np.float32), terminated, truncated, info
+
+    def render(self, env_index=0):
+        """RGB frame (H, W, 3) uint8 of one environment: target disc (green), flock links (grey), agents (blue,
+        red while in contact), drawn with numpy only (no display needed). The view is fixed for an episode."""
+        cfg = self.config
+        size = cfg.render_size
+        pos, target = self.positions[env_index], self.targets[env_index]
+        centre = target / 2  # fixed framing for an episode: the flock starts around the origin
+        half = np.abs(target).max() / 2 + cfg.scaled_target_radius + 0.5
+        scale = size / (2 * half)
+        yy, xx = np.mgrid[0:size, 0:size]
+        world_x = (xx + 0.5) / scale - half + centre[0]
+        world_y = half - (yy + 0.5) / scale + centre[1]
+        frame = np.full((size, size, 3), 255, dtype=np.uint8)
+        to_target = np.hypot(world_x - target[0], world_y - target[1])
+        frame[to_target <= cfg.scaled_target_radius] = (200, 240, 200)
+        frame[np.abs(to_target - cfg.scaled_target_radius) <= 1.5 / scale] = (40, 150, 40)
+        i, j = np.nonzero(np.triu(self.linked[env_index]))
+        for t in np.linspace(0, 1, 4 * size):  # flock links as dotted segments
+            link = pos[i] + t * (pos[j] - pos[i])
+            px = ((link[:, 0] - centre[0] + half) * scale).astype(int)
+            py = ((half - link[:, 1] + centre[1]) * scale).astype(int)
+            ok = (px >= 0) & (px < size) & (py >= 0) & (py < size)
+            frame[py[ok], px[ok]] = (150, 150, 150)
+        touching = self.collisions[env_index].any(axis=-1)
+        draw_radius = max(cfg.agent_radius, 3.0 / scale)
+        for k in range(self.n_agents):
+            disc = np.hypot(world_x - pos[k, 0], world_y - pos[k, 1]) <= draw_radius
+            frame[disc] = (220, 30, 30) if touching[k] else (30, 80, 200)
+        return frame
+
+
+class FlockingParallelEnv(ParallelEnv):
+    """PettingZoo ParallelEnv view of a FlockingCore with one environment."""
+
+    metadata = {"name": ENV_ID, "render_modes": ["rgb_array"], "render_fps": 10, "is_parallelizable": True}
+
+    def __init__(self, **kwargs):
+        self.config = FlockingConfig.from_kwargs(**kwargs)
+        self.render_mode = self.config.render_mode
+        self.core = FlockingCore(1, self.config)
+        self.possible_agents = [f"agent_{i}" for i in range(self.config.n_agents)]
+        self.agents = []
+        high = np.ones(2, dtype=np.float32)
+        self._action_spaces = {a: spaces.Box(-high, high, dtype=np.float32) for a in self.possible_agents}
+        obs_shape = (self.config.obs_dim,)
+        self._observation_spaces = {
+            a: spaces.Box(-np.inf, np.inf, shape=obs_shape, dtype=np.float32) for a in self.possible_agents
+        }
+
+    def observation_space(self, agent):
+        return self._observation_spaces[agent]
+
+    def action_space(self, agent):
+        return self._action_spaces[agent]
+
+    def reset(self, seed=None, options=None):
+        if seed is not None:
+            self.core.seed(seed)
+        obs = self.core.reset()[0]
+        self.agents = list(self.possible_agents)
+        return {a: obs[i] for i, a in enumerate(self.agents)}, {a: {} for a in self.agents}
+
+    def step(self, actions):
+        if not self.agents:
+            raise RuntimeError("step() called on a finished episode; call reset() first")
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ValueError(f"missing actions for {missing}")
+        batch = np.zeros((1, self.num_agents, 2))
+        for i, a in enumerate(self.agents):
+            action = np.asarray(actions[a], dtype=np.float64)
+            if action.shape != (2,):
+                raise ValueError(f"action of {a} must have shape (2,), got {action.shape}")
+            if not np.isfinite(action).all():
+                raise ValueError(f"action of {a} is not finite: {action}")
+            batch[0, i] = action
+        obs, rewards, terminated, truncated, info = self.core.step(batch)
+        agents = self.agents
+        if terminated[0] or truncated[0]:
+            self.agents = []
+        infos = {a: {key: value[0][i] if value.ndim == 2 else value[0] for key, value in info.items()} for i, a in enumerate(agents)}
+        return (
+            {a: obs[0, i] for i, a in enumerate(agents)},
+            {a: float(rewards[0, i]) for i, a in enumerate(agents)},
+            {a: bool(terminated[0]) for a in agents},
+            {a: bool(truncated[0]) for a in agents},
+            infos,
+        )
+
+    def render(self):
+        if self.render_mode is None:
+            raise ValueError("render() needs render_mode='rgb_array'")
+        return self.core.render(0)
+
+    def close(self):
+        pass
+
+
+def parallel_env(**kwargs):
+    """The flocking environment as a PettingZoo ParallelEnv (kwargs: the fields of FlockingConfig)."""
+    return FlockingParallelEnv(**kwargs)
+
+
+def env(**kwargs):
+    """The flocking environment in PettingZoo's AEC form."""
+    return parallel_to_aec_wrapper(parallel_env(**kwargs))
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Vectorized entry point for the training scripts
+# ---------------------------------------------------------------------------------------------------------------------
+
+
+class _EpisodeTracker:
+    """Running per-episode return and length of E environments."""
+
+    def __init__(self, num_envs, n_agents):
+        self.returns = np.zeros((num_envs, n_agents))
+        self.lengths = np.zeros(num_envs, dtype=np.int64)
+
+    def update(self, rewards, done):
+        self.returns += rewards
+        self.lengths += 1
+        episode = {"done": done, "return": self.returns.copy(), "length": self.lengths.copy()}
+        self.returns[done] = 0.0
+        self.lengths[done] = 0
+        return episode
+
+
+class FlockingVecEnv:
+    """num_envs flocking environments on one batched core, with autoreset."""
+
+    is_flocking = True
+
+    def __init__(self, num_envs, seed=None, **kwargs):
+        config = FlockingConfig.from_kwargs(**kwargs)
+        self.core = FlockingCore(num_envs, config, seed)
+        self.num_envs, self.n_agents = num_envs, config.n_agents
+        self.agents = [f"agent_{i}" for i in range(self.n_agents)]
+        self.obs_dims, self.act_dims = [config.obs_dim] * self.n_agents, [2] * self.n_agents
+        self.obs_dim, self.act_dim = config.obs_dim, 2
+        self.action_low = -np.ones((self.n_agents, 2), dtype=np.float32)
+        self.action_high = np.ones((self.n_agents, 2), dtype=np.float32)
+        self.tracker = _EpisodeTracker(num_envs, self.n_agents)
+        self.episode_contacts = np.zeros(num_envs, dtype=np.int64)
+
+    def reset(self, seed=None):
+        if seed is not None:
+            self.core.seed(seed)
+        self.tracker = _EpisodeTracker(self.num_envs, self.n_agents)
+        self.episode_contacts[:] = 0
+        return self.core.reset()
+
+    def step(self, actions):
+        """actions (E, n, 2) -> next_obs, rewards (E, n), terminations (E, n), truncations (E, n), infos."""
+        next_obs, rewards, terminated, truncated, info = self.core.step(actions)
+        done = terminated | truncated
+        self.episode_contacts += info["contacts"].sum(axis=-1) // 2
+        episode = self.tracker.update(rewards, done)
+        episode["success"] = info["is_success"].astype(np.float64)
+        episode["collisions"] = self.episode_contacts.copy()
+        episode["flock_broken"] = self.core.ever_broken.copy()
+        self.episode_contacts[done] = 0
+        infos = {"final_obs": next_obs, "episode": episode, **info}
+        if done.any():
+            next_obs = self.core.reset(done)
+        terminations = np.repeat(terminated[:, None], self.n_agents, axis=1)
+        truncations = np.repeat(truncated[:, None], self.n_agents, axis=1)
+        return next_obs, rewards, terminations, truncations, infos
+
+    def render(self, env_index=0):
+        return self.core.render(env_index)
+
+
+class PettingZooVecEnv:
+    """num_envs copies of any PettingZoo parallel env with Box spaces, stepped one after another, with autoreset.
+
+    Observations and actions are zero-padded to the largest agent's size; the true sizes are obs_dims and act_dims.
+    An agent that leaves before the others gets zero observations and rewards and counts as terminated.
+    """
+
+    is_flocking = False
+
+    def __init__(self, module, num_envs, seed=None, **kwargs):
+        self.envs = [module.parallel_env(**kwargs) for _ in range(num_envs)]
+        first = self.envs[0]
+        self.agents = list(first.possible_agents)
+        for agent in self.agents:
+            for kind, space in (("observation", first.observation_space(agent)), ("action", first.action_space(agent))):
+                if not isinstance(space, spaces.Box) or len(space.shape) != 1:
+                    raise ValueError(f"{agent}'s {kind} space must be a 1-D gymnasium Box, got {space}")
+        self.num_envs, self.n_agents = num_envs, len(self.agents)
+        self.obs_dims = [first.observation_space(a).shape[0] for a in self.agents]
+        self.act_dims = [first.action_space(a).shape[0] for a in self.agents]
+        self.obs_dim, self.act_dim = max(self.obs_dims), max(self.act_dims)
+        self.action_low = np.zeros((self.n_agents, self.act_dim), dtype=np.float32)
+        self.action_high = np.zeros((self.n_agents, self.act_dim), dtype=np.float32)
+        for k, a in enumerate(self.agents):
+            space = first.action_space(a)
+            if not (np.isfinite(space.low).all() and np.isfinite(space.high).all()):
+                raise ValueError(f"{a}'s action space must be bounded, got {space}")
+            self.action_low[k, : self.act_dims[k]] = space.low
+            self.action_high[k, : self.act_dims[k]] = space.high
+        self.seed = seed
+        self.tracker = _EpisodeTracker(num_envs, self.n_agents)
+
+    def _pack(self, obs_dict):
+        obs = np.zeros((self.n_agents, self.obs_dim), dtype=np.float32)
+        for k, a in enumerate(self.agents):
+            if a in obs_dict:
+                obs[k, : self.obs_dims[k]] = obs_dict[a]
+        return obs
+
+    def _reset_one(self, e, seed):
+        obs, _ = self.envs[e].reset(seed=seed)
+        return self._pack(obs)
+
+    def reset(self, seed=None):
+        seed = self.seed if seed is None else seed
+        self.tracker = _EpisodeTracker(self.num_envs, self.n_agents)
+        return np.stack([self._reset_one(e, None if seed is None else seed + e) for e in range(self.num_envs)])
+
+    def step(self, actions):
+        actions = np.asarray(actions, dtype=np.float32)
+        if actions.shape != (self.num_envs, self.n_agents, self.act_dim):
+            raise ValueError(f"actions must have shape {(self.num_envs, self.n_agents, self.act_dim)}, got {actions.shape}")
+        if not np.isfinite(actions).all():
+            env_idx, agent_idx, _ = np.argwhere(~np.isfinite(actions))[0]
+            raise ValueError(f"action of {self.agents[agent_idx]} (env {env_idx}) is not finite")
+        final_obs = np.zeros((self.num_envs, self.n_agents, self.obs_dim), dtype=np.float32)
+        rewards = np.zeros((self.num_envs, self.n_agents), dtype=np.float32)
+        terminations = np.zeros((self.num_envs, self.n_agents), dtype=bool)
+        truncations = np.zeros((self.num_envs, self.n_agents), dtype=bool)
+        for e, env_ in enumerate(self.envs):
+            live = list(env_.agents)
+            act = {a: actions[e, self.agents.index(a), : self.act_dims[self.agents.index(a)]] for a in live}
+            obs, rew, term, trunc, _ = env_.step(act)
+            final_obs[e] = self._pack(obs)
+            for k, a in enumerate(self.agents):
+                rewards[e, k] = rew.get(a, 0.0)
+                terminations[e, k] = term.get(a, a not in live)
+                truncations[e, k] = trunc.get(a, False)
+        done = (terminations | truncations).all(axis=1) | np.array([not env_.agents for env_ in self.envs])
+        episode = self.tracker.update(rewards, done)
+        episode["success"] = np.full(self.num_envs, np.nan)
+        episode["collisions"] = np.full(self.num_envs, np.nan)
+        episode["flock_broken"] = np.full(self.num_envs, np.nan)
+        next_obs = final_obs.copy()
+        for e in np.flatnonzero(done):
+            next_obs[e] = self._reset_one(e, None)
+        return next_obs, rewards, terminations, truncations, {"final_obs": final_obs, "episode": episode}
+
+    def render(self, env_index=0):
+        return self.envs[env_index].render()
+
+
+def make_vec_env(env_id=ENV_ID, num_envs=1, seed=None, env_kwargs=None):
+    """num_envs copies of env_id as arrays shaped (num_envs, n_agents, ...).
+
+    env_id: "flocking_v0" (this module, batched core) or the module path of a PettingZoo parallel env with Box spaces,
+    e.g. "mpe2.simple_spread_v3". env_kwargs: a dict, or a JSON string of one, passed to the env constructor.
+    """
+    if isinstance(env_kwargs, str):
+        try:
+            env_kwargs = json.loads(env_kwargs)
+        except json.JSONDecodeError as err:
+            raise ValueError(f"env_kwargs is not valid JSON ({err.msg}): {env_kwargs!r}") from None
+    env_kwargs = {} if env_kwargs is None else env_kwargs
+    if not isinstance(env_kwargs, dict):
+        raise ValueError(f"env_kwargs must be a JSON object (a dict), got {env_kwargs!r}")
+    if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+        raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+    if env_id in (ENV_ID, "flocking_env"):
+        return FlockingVecEnv(num_envs, seed, **env_kwargs)
+    try:
+        module = importlib.import_module(env_id)
+    except ImportError:
+        raise ValueError(f"unknown env id {env_id!r}: use {ENV_ID!r} or an importable module path such as 'mpe2.simple_spread_v3'") from None
+    if not callable(getattr(module, "parallel_env", None)):
+        raise ValueError(f"env id {env_id!r}: module has no parallel_env() function")
+    try:
+        return PettingZooVecEnv(module, num_envs, seed, **env_kwargs)
+    except TypeError as err:
+        raise ValueError(f"env id {env_id!r} rejected env_kwargs {env_kwargs}: {err}") from None
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Hand-made policies (each agent acts on its own observation only)
+# ---------------------------------------------------------------------------------------------------------------------
+
+
+def split_observation(obs, n_agents, sensing=False):
+    """Views of a batch of observations (..., obs_dim): velocity (..., 2), target (..., 2), rel_pos and rel_vel
+    (..., n-1, 2), seen (..., n-1)."""
+    per_other = 5 if sensing else 4
+    others = obs[..., 4:].reshape(obs.shape[:-1] + (n_agents - 1, per_other))
+    seen = others[..., 4] > 0.5 if sensing else np.ones(others.shape[:-1], dtype=bool)
+    return {"velocity": obs[..., 0:2], "target": obs[..., 2:4], "rel_pos": others[..., 0:2], "rel_vel": others[..., 2:4], "seen": seen}
+
+
+def greedy_policy(obs, n_agents, config=None):
+    """Full thrust straight at the target centre, ignoring everyone else. obs (..., obs_dim) -> actions (..., 2)."""
+    target = split_observation(obs, n_agents)["target"]
+    return target / np.maximum(np.linalg.norm(target, axis=-1, keepdims=True), 1e-8)
+
+
+def potential_field_policy(obs, n_agents, config=None, attraction=1.0, repulsion=0.04, cohesion=0.6, damping=0.5):
+    """Artificial potential field: attraction to the target, repulsion from agents closer than 2.5 radii of contact,
+    cohesion toward neighbours drifting out of the flock radius, and velocity damping. obs (..., obs_dim) -> (..., 2).
+    """
+    cfg = config if config is not None else FlockingConfig(n_agents=n_agents)
+    parts = split_observation(obs.astype(np.float64), n_agents, cfg.sensing_radius is not None)
+    target, rel_pos, seen = parts["target"], parts["rel_pos"], parts["seen"]
+    dist = np.maximum(np.linalg.norm(rel_pos, axis=-1), 1e-6)  # (..., n-1)
+    unit = rel_pos / dist[..., None]
+    to_target = np.linalg.norm(target, axis=-1, keepdims=True)
+    force = attraction * target / np.maximum(to_target, 1.0)
+    near = 5 * cfg.agent_radius
+    push = np.where((dist < near) & seen, repulsion * (1.0 / dist - 1.0 / near) / dist, 0.0)
+    force -= (push[..., None] * unit).sum(axis=-2)
+    pull = np.where(seen, np.maximum(dist - 0.7 * cfg.flock_radius, 0.0), 0.0)
+    force += cohesion * (pull[..., None] * unit).sum(axis=-2)
+    force -= damping * parts["velocity"]
+    return np.clip(force, -1.0, 1.0)
+
+
+def random_policy(obs, n_agents, config=None, rng=None):
+    """Uniform random actions in [-1, 1]^2."""
+    rng = np.random.default_rng() if rng is None else rng
+    return rng.uniform(-1.0, 1.0, size=obs.shape[:-1] + (2,))
+
+
+def save_video(frames, path, fps=10):
+    """Write a list of RGB frames to path (.gif with Pillow, .mp4 with imageio-ffmpeg)."""
+    import imageio.v2 as imageio
+
+    if str(path).endswith(".gif"):
+        imageio.mimsave(path, frames, duration=1000 / fps, loop=0)
+    else:
+        imageio.mimsave(path, frames, fps=fps)
+
+
+POLICIES = {"potential_field": potential_field_policy, "greedy": greedy_policy, "random": random_policy}
+
+
+def main():
+    """Render one episode of a hand-made policy: python flocking_env.py --policy potential_field --out episode.gif"""
+    import argparse
+
+    parser = argparse.ArgumentParser(description="Render one flocking episode of a hand-made policy.")
+    parser.add_argument("--policy", choices=sorted(POLICIES), default="potential_field")
+    parser.add_argument("--n-agents", type=int, default=4)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default="episode.gif", help=".gif or .mp4 for the episode, .png for one picture of it")
+    args = parser.parse_args()
+    env_ = parallel_env(n_agents=args.n_agents, render_mode="rgb_array")
+    obs, _ = env_.reset(seed=args.seed)
+    rng, frames, total = np.random.default_rng(args.seed), [env_.render()], 0.0
+    while env_.agents:
+        batch = np.stack([obs[a] for a in env_.agents])
+        kwargs = {"rng": rng} if args.policy == "random" else {}
+        actions = POLICIES[args.policy](batch, args.n_agents, env_.config, **kwargs)
+        obs, rewards, terminations, _, infos = env_.step({a: actions[i] for i, a in enumerate(env_.agents)})
+        total += np.mean(list(rewards.values()))
+        frames.append(env_.render())
+    success = bool(next(iter(infos.values()))["is_success"])
+    print(f"{args.policy}: {len(frames) - 1} steps, mean return {total:.2f}, success {success}")
+    if args.out.endswith(".png"):
+        import imageio.v2 as imageio
+
+        stack = np.stack(frames)
+        visited = (np.all(stack == (30, 80, 200), axis=-1) | np.all(stack == (220, 30, 30), axis=-1)).any(axis=0)
+        picture = frames[-1].copy()  # the last frame over the agents' paths
+        picture[visited & np.all(picture == 255, axis=-1)] = (185, 200, 240)
+        imageio.imwrite(args.out, picture)
+    else:
+        save_video(frames, args.out)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
