@@ -1,0 +1,125 @@
+"""Time one full training update (all agents) of maddpg.py against a plain per-agent-loop implementation.
+
+    python benchmark/update_speed.py [--repeats 200] [--threads 2]
+
+Both do the same work per update on the same minibatch: n actor updates (eq. 3), n critic updates (eq. 1-2) and the
+soft target updates, with fused Adam. The per-agent version holds one nn.Sequential per network and loops over the
+agents in Python, as most MADDPG implementations do; maddpg.py holds stacked weights (one batched matmul per layer
+for all agents). Minibatch sampling is outside the timed region. Prints milliseconds per update and the ratio.
+"""
+
+import argparse
+import copy
+import os
+import sys
+import time
+from types import SimpleNamespace
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import maddpg  # noqa: E402
+
+
+def fake_envs(n, obs_dim, act_dim):
+    return SimpleNamespace(n_agents=n, obs_dim=obs_dim, act_dim=act_dim, action_low=-torch.ones(n, act_dim).numpy(),
+                           action_high=torch.ones(n, act_dim).numpy())
+
+
+def fake_batch(n, batch, obs_dim, act_dim):
+    g = torch.Generator().manual_seed(0)
+    return {
+        "observations": torch.randn(n, batch, obs_dim, generator=g),
+        "next_observations": torch.randn(n, batch, obs_dim, generator=g),
+        "actions": torch.rand(n, batch, act_dim, generator=g) * 2 - 1,
+        "rewards": torch.randn(n, batch, generator=g),
+        "terminations": (torch.rand(n, batch, generator=g) < 0.05).float(),
+    }
+
+
+class PerAgentMADDPG:
+    """The same update written the common way: a Python loop over agents, one small network per agent."""
+
+    def __init__(self, n, obs_dim, act_dim, args):
+        def mlp(inp, out, tanh):
+            layers = [nn.Linear(inp, 64), nn.ReLU(), nn.Linear(64, 64), nn.ReLU(), nn.Linear(64, out)]
+            return nn.Sequential(*layers, nn.Tanh()) if tanh else nn.Sequential(*layers)
+
+        self.args, self.n = args, n
+        self.actors = [mlp(obs_dim, act_dim, True) for _ in range(n)]
+        self.critics = [mlp(n * (obs_dim + act_dim), 1, False) for _ in range(n)]
+        self.target_actors = [copy.deepcopy(a) for a in self.actors]
+        self.target_critics = [copy.deepcopy(c) for c in self.critics]
+        self.actor_opts = [torch.optim.Adam(a.parameters(), lr=1e-3, fused=True) for a in self.actors]
+        self.critic_opts = [torch.optim.Adam(c.parameters(), lr=1e-3, fused=True) for c in self.critics]
+
+    def update(self, data):
+        n, args = self.n, self.args
+        obs, actions = data["observations"], data["actions"]
+        joint_obs = torch.cat(list(obs), -1)
+        for i in range(n):
+            acts = list(actions)
+            acts[i] = self.actors[i](obs[i])
+            loss = -self.critics[i](torch.cat([joint_obs] + acts, -1)).mean()
+            self.actor_opts[i].zero_grad()
+            loss.backward()
+            self.actor_opts[i].step()
+        with torch.no_grad():
+            next_joint_obs = torch.cat(list(data["next_observations"]), -1)
+            next_acts = [self.target_actors[j](data["next_observations"][j]) for j in range(n)]
+        for i in range(n):
+            with torch.no_grad():
+                target = self.target_critics[i](torch.cat([next_joint_obs] + next_acts, -1)).squeeze(-1)
+                y = data["rewards"][i] + args.gamma * (1 - data["terminations"][i]) * target
+            q = self.critics[i](torch.cat([joint_obs] + list(actions), -1)).squeeze(-1)
+            loss = F.mse_loss(q, y)
+            self.critic_opts[i].zero_grad()
+            loss.backward()
+            self.critic_opts[i].step()
+        with torch.no_grad():
+            for net, target in zip(self.actors + self.critics, self.target_actors + self.target_critics):
+                for p, tp in zip(net.parameters(), target.parameters()):
+                    tp.lerp_(p, args.tau)
+
+
+def stacked_maddpg(n, obs_dim, act_dim, args):
+    envs = fake_envs(n, obs_dim, act_dim)
+    actor, qf = maddpg.Actor(envs), maddpg.QNetwork(envs)
+    target_actor, qf_target = copy.deepcopy(actor), copy.deepcopy(qf)
+    actor_opt = torch.optim.Adam(actor.parameters(), lr=1e-3, fused=True)
+    q_opt = torch.optim.Adam(qf.parameters(), lr=1e-3, fused=True)
+    return lambda data: maddpg.update(data, actor, qf, target_actor, qf_target, actor_opt, q_opt, args)
+
+
+def ms_per_call(fn, data, repeats):
+    for _ in range(10):
+        fn(data)
+    start = time.perf_counter()
+    for _ in range(repeats):
+        fn(data)
+    return (time.perf_counter() - start) / repeats * 1000
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=200)
+    parser.add_argument("--threads", type=int, default=torch.get_num_threads())
+    cli = parser.parse_args()
+    torch.set_num_threads(cli.threads)
+    args = SimpleNamespace(gamma=0.95, tau=0.01, global_reward=False)
+    print(f"torch {torch.__version__}, {cli.threads} threads, flocking observation sizes (obs_dim = 4n), {cli.repeats} updates per cell\n")
+    print("| n agents | batch | per-agent loop (ms) | maddpg.py stacked (ms) | speed-up |")
+    print("|---|---|---|---|---|")
+    for n in (3, 4, 8):
+        for batch in (256, 1024):
+            obs_dim, act_dim = 4 * n, 2
+            data = fake_batch(n, batch, obs_dim, act_dim)
+            loop = ms_per_call(PerAgentMADDPG(n, obs_dim, act_dim, args).update, data, cli.repeats)
+            stacked = ms_per_call(stacked_maddpg(n, obs_dim, act_dim, args), data, cli.repeats)
+            print(f"| {n} | {batch} | {loop:.2f} | {stacked:.2f} | {loop / stacked:.1f}x |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,57 @@
+"""Run training scripts over seeds, a few at a time, and keep their logs: the command behind every result in docs/.
+
+    python experiments/run.py --scripts maddpg.py mh_maddpg.py --seeds 1 2 3 [--workers 2] [--out results] [-- extra args]
+
+Each run is `python SCRIPT --seed S --no-cuda [extra args]` in `OUT/`, so its TensorBoard logs land in `OUT/runs/` and
+its console output in `OUT/logs/SCRIPT-NAME__S.log`. A script may carry its own flags after a colon, quoted:
+"mh_maddpg.py:--no-selectivity --exp-name mh_maddpg_no_selectivity". With --workers 2 each run gets one thread.
+Then `python experiments/plot.py OUT` draws the curves and prints the final-performance table.
+"""
+
+import argparse
+import os
+import shlex
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def launch(script_spec, seed, out, extra, threads):
+    script, _, own_flags = script_spec.partition(":")
+    flags = shlex.split(own_flags)
+    name = next((flags[i + 1] for i, f in enumerate(flags[:-1]) if f == "--exp-name"), script[: -len(".py")])
+    cmd = [sys.executable, os.path.join(ROOT, script), "--seed", str(seed), "--no-cuda", *flags, *extra]
+    log_path = os.path.join(out, "logs", f"{name}__{seed}.log")
+    start = time.time()
+    with open(log_path, "w") as log:
+        log.write(" ".join(shlex.quote(c) for c in cmd) + "\n")
+        log.flush()
+        code = subprocess.call(cmd, cwd=out, stdout=log, stderr=subprocess.STDOUT,
+                               env={**os.environ, "OMP_NUM_THREADS": str(threads)})
+    print(f"{name} seed {seed}: exit {code} after {time.time() - start:.0f} s -> {log_path}", flush=True)
+    return code
+
+
+def main():
+    argv = sys.argv[1:]
+    extra = argv[argv.index("--") + 1 :] if "--" in argv else []
+    argv = argv[: argv.index("--")] if "--" in argv else argv
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scripts", nargs="+", required=True)
+    parser.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3])
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--out", default="results")
+    args = parser.parse_args(argv)
+    os.makedirs(os.path.join(args.out, "logs"), exist_ok=True)
+    threads = max(1, (os.cpu_count() or 1) // args.workers)
+    jobs = [(s, seed) for seed in args.seeds for s in args.scripts]
+    with ThreadPoolExecutor(args.workers) as pool:
+        codes = list(pool.map(lambda job: launch(job[0], job[1], args.out, extra, threads), jobs))
+    sys.exit(max(codes))
+
+
+if __name__ == "__main__":
+    main()

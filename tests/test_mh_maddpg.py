@@ -1,0 +1,197 @@
+"""mh_maddpg.py's equations on hand-made tensors: the gate and help loss (eq. 5), where gradients flow, the
+expected-action loss (eq. 4), alpha (eq. 7), the ablations, and beta = 0 == MADDPG."""
+
+import copy
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+import maddpg
+import mh_maddpg
+
+
+def fake_envs(n=3, obs_dim=5, act_dim=2):
+    return SimpleNamespace(n_agents=n, obs_dim=obs_dim, act_dim=act_dim, action_low=-np.ones((n, act_dim), np.float32),
+                           action_high=np.ones((n, act_dim), np.float32))
+
+
+def batch(n=3, b=7, obs_dim=5, act_dim=2, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return {
+        "observations": torch.randn(n, b, obs_dim, generator=g),
+        "next_observations": torch.randn(n, b, obs_dim, generator=g),
+        "actions": torch.rand(n, b, act_dim, generator=g) * 2 - 1,
+        "rewards": torch.randn(n, b, generator=g),
+        "terminations": torch.zeros(n, b),
+    }
+
+
+def mh_args(**overrides):
+    args = dict(gamma=0.9, tau=0.01, global_reward=False, eta=0.05, beta=2.0, no_selectivity=False, no_marl=False)
+    return SimpleNamespace(**{**args, **overrides})
+
+
+def mh_setup(envs, seed=0):
+    torch.manual_seed(seed)
+    actor, qf = mh_maddpg.Actor(envs), mh_maddpg.QNetwork(envs)
+    expected_actor = mh_maddpg.ExpectedActor(envs)
+    opts = [torch.optim.Adam(m.parameters(), lr=1e-3) for m in (actor, qf, expected_actor)]
+    return actor, qf, expected_actor, copy.deepcopy(actor), copy.deepcopy(qf), opts
+
+
+def mh_update(data, setup, args):
+    actor, qf, expected_actor, target_actor, qf_target, (a_opt, q_opt, e_opt) = setup
+    return mh_maddpg.update(data, actor, qf, expected_actor, target_actor, qf_target, a_opt, q_opt, e_opt, args)
+
+
+# Indexing ------------------------------------------------------------------------------------------------------------
+
+
+def test_expected_of_routes_mu_j_of_i():
+    n, b, d = 3, 1, 1
+    # mu_j's output slot k is its expectation of agent others(j)[k]; encode (j, target agent) as 10 j + target
+    expected = torch.tensor([[[[1.0], [2.0]]], [[[10.0], [12.0]]], [[[20.0], [21.0]]]])  # (n_j, B, n - 1, d)
+    out = mh_maddpg.expected_of(expected)  # (n_i, n - 1, B, d)
+    assert out.shape == (n, n - 1, b, d)
+    torch.testing.assert_close(out[0].flatten(), torch.tensor([10.0, 20.0]))  # what agents 1 and 2 expect of agent 0
+    torch.testing.assert_close(out[1].flatten(), torch.tensor([1.0, 21.0]))
+    torch.testing.assert_close(out[2].flatten(), torch.tensor([2.0, 12.0]))
+
+
+def test_joint_with_expected_puts_own_action_in_own_slot():
+    pi = torch.tensor([[[100.0]], [[101.0]], [[102.0]]])  # (n, B, d)
+    expected = torch.tensor([[[[1.0], [2.0]]], [[[10.0], [12.0]]], [[[20.0], [21.0]]]])
+    out = mh_maddpg.joint_with_expected(pi, expected)  # (n, B, n * d)
+    torch.testing.assert_close(out[0, 0], torch.tensor([100.0, 1.0, 2.0]))
+    torch.testing.assert_close(out[1, 0], torch.tensor([10.0, 101.0, 12.0]))
+    torch.testing.assert_close(out[2, 0], torch.tensor([20.0, 21.0, 102.0]))
+
+
+# Eq. 5 ---------------------------------------------------------------------------------------------------------------
+
+
+def test_gate_opens_exactly_when_expected_plus_eta_beats_own():
+    q_own = torch.tensor([[1.0, 1.0, 1.0, 1.0]])  # (n = 2 agents -> use agent 0 only), B = 4
+    q_expected = torch.tensor([[[0.90, 0.96, 1.00, 0.94]]])  # (1, n - 1, B)
+    pi = torch.zeros(1, 4, 2)
+    expected_for_me = torch.tensor([[[[3.0, 4.0]] * 4]])  # distance 5 everywhere
+    loss, gate, distance = mh_maddpg.help_loss(pi, expected_for_me, q_own, q_expected, eta=0.05)
+    torch.testing.assert_close(gate, torch.tensor([[[0.0, 1.0, 1.0, 0.0]]]))  # 0.96 + 0.05 > 1; 0.94 + 0.05 < 1
+    torch.testing.assert_close(distance, torch.full((1, 1, 4), 5.0))
+    torch.testing.assert_close(loss, torch.tensor([5.0 * 2 / 4]))
+    _, gate, _ = mh_maddpg.help_loss(pi, expected_for_me, q_own, q_expected, eta=0.05, selective=False)
+    assert torch.all(gate == 1)
+
+
+def test_help_loss_averages_over_the_other_agents_with_an_unsquared_norm():
+    pi = torch.tensor([[[0.0, 0.0]], [[1.0, 1.0]], [[0.0, 0.0]]], requires_grad=True)  # (n = 3, B = 1, 2)
+    expected_for_me = torch.tensor([[[[3.0, 4.0]], [[0.0, 1.0]]], [[[1.0, 1.0]], [[1.0, 1.0]]], [[[6.0, 8.0]], [[0.0, 0.0]]]])
+    q_own = torch.zeros(3, 1)
+    q_expected = torch.tensor([[[1.0], [1.0]], [[1.0], [1.0]], [[1.0], [-1.0]]])  # agent 2's second gate is shut
+    loss, _, _ = mh_maddpg.help_loss(pi, expected_for_me, q_own, q_expected, eta=0.0)
+    torch.testing.assert_close(loss.detach(), torch.tensor([(5.0 + 1.0) / 2, 0.0, 10.0 / 2]))
+    loss[0].backward()
+    torch.testing.assert_close(pi.grad[0, 0], -(torch.tensor([3.0, 4.0]) / 5 + torch.tensor([0.0, 1.0])) / 2)
+
+
+def test_no_gradient_reaches_mu_or_the_critic_through_the_help_loss():
+    envs = fake_envs()
+    data = batch()
+    actor, qf, expected_actor, _, _, _ = mh_setup(envs)
+    expected_for_me = mh_maddpg.expected_of(expected_actor(mh_maddpg.joint(data["observations"])))  # with graph
+    pi = actor(data["observations"])
+    q_own = qf(mh_maddpg.joint(data["observations"]), mh_maddpg.joint_with_own(data["actions"], pi))
+    q_expected = qf(mh_maddpg.joint(data["observations"]).repeat(1, 2, 1),
+                    mh_maddpg.joint_with_own(data["actions"].repeat(1, 2, 1), expected_for_me.flatten(1, 2))).unflatten(1, (2, 7))
+    loss, gate, _ = mh_maddpg.help_loss(pi, expected_for_me, q_own.detach(), q_expected, eta=0.05)
+    assert gate.sum() > 0
+    loss.sum().backward()
+    assert all(p.grad is None for p in expected_actor.parameters())
+    assert all(p.grad is None for p in qf.parameters())
+    assert actor.fc1.weight.grad.abs().sum() > 0
+
+
+# Eq. 4 ---------------------------------------------------------------------------------------------------------------
+
+
+def test_expected_action_loss_moves_only_mu_i():
+    envs = fake_envs()
+    data = batch()
+    actor, qf, expected_actor, _, _, _ = mh_setup(envs)
+    with torch.no_grad():
+        pi = actor(data["observations"])
+    joint_obs = mh_maddpg.joint(data["observations"])
+    expected_loss = -qf(joint_obs, mh_maddpg.joint_with_expected(pi, expected_actor(joint_obs))).mean(1)
+    expected_loss[1].backward()
+    grad = expected_actor.fc1.weight.grad
+    assert grad[1].abs().sum() > 0 and grad[0].abs().sum() == 0 and grad[2].abs().sum() == 0
+    assert all(p.grad is None for p in actor.parameters())
+
+
+def test_update_steps_mu_but_the_expected_loss_does_not_move_actor_or_critic():
+    envs = fake_envs()
+    data = batch()
+    setup = mh_setup(envs)
+    reference = mh_setup(envs)
+    mh_update(data, setup, mh_args(beta=0.0))
+    # the same update on the twin setup without the expected-action policy step
+    actor, qf, expected_actor, target_actor, qf_target, (a_opt, q_opt, e_opt) = reference
+    e_opt.step = lambda: None
+    mh_maddpg.update(data, actor, qf, expected_actor, target_actor, qf_target, a_opt, q_opt, e_opt, mh_args(beta=0.0))
+    for moved, still in ((setup[0], reference[0]), (setup[1], reference[1])):
+        for p, q in zip(moved.parameters(), still.parameters()):
+            torch.testing.assert_close(p, q)
+    assert not torch.equal(setup[2].fc1.weight, reference[2].fc1.weight)
+
+
+# Eq. 6-7 and the ablations -------------------------------------------------------------------------------------------
+
+
+def test_alpha_is_beta_times_batch_mean_abs_q():
+    envs = fake_envs()
+    data = batch()
+    setup = mh_setup(envs)
+    actor, qf = setup[0], setup[1]
+    with torch.no_grad():
+        q_own = qf(mh_maddpg.joint(data["observations"]), mh_maddpg.joint_with_own(data["actions"], actor(data["observations"])))
+    logs = mh_update(data, setup, mh_args(beta=2.5))
+    torch.testing.assert_close(logs["mh/alpha"], 2.5 * q_own.abs().mean(1))
+    torch.testing.assert_close(logs["mh/actor_loss"], logs["losses/actor_loss"] + logs["mh/alpha"] * logs["mh/help_loss"])
+
+
+def test_no_selectivity_opens_every_gate():
+    logs = mh_update(batch(), mh_setup(fake_envs()), mh_args(no_selectivity=True))
+    torch.testing.assert_close(logs["mh/gate_open_fraction"], torch.ones(3))
+
+
+def test_no_marl_actor_loss_is_the_help_term_alone():
+    logs = mh_update(batch(), mh_setup(fake_envs()), mh_args(no_marl=True))
+    torch.testing.assert_close(logs["mh/actor_loss"], logs["mh/alpha"] * logs["mh/help_loss"])
+
+
+@pytest.mark.parametrize("global_reward", [False, True])
+def test_beta_zero_is_maddpg(global_reward):
+    envs = fake_envs()
+    data = batch()
+    setup = mh_setup(envs)
+    torch.manual_seed(0)
+    actor, qf = maddpg.Actor(envs), maddpg.QNetwork(envs)
+    target_actor, qf_target = copy.deepcopy(actor), copy.deepcopy(qf)
+    a_opt, q_opt = torch.optim.Adam(actor.parameters(), lr=1e-3), torch.optim.Adam(qf.parameters(), lr=1e-3)
+    for _ in range(3):
+        mh_update(data, setup, mh_args(beta=0.0, global_reward=global_reward))
+        maddpg.update(data, actor, qf, target_actor, qf_target, a_opt, q_opt, mh_args(global_reward=global_reward))
+    for mh_net, net in zip(setup[:2] + setup[3:5], (actor, qf, target_actor, qf_target)):
+        for p, q in zip(mh_net.parameters(), net.parameters()):
+            torch.testing.assert_close(p, q)
+
+
+def test_help_pulls_pi_toward_expected_actions():
+    envs = fake_envs()
+    data = batch(b=64)
+    setup = mh_setup(envs)
+    setup[5][2].step = lambda: None  # hold every mu_j still: pi_i must move toward mu_j(o, i)
+    logs = [mh_update(data, setup, mh_args(beta=50.0, no_marl=True, no_selectivity=True)) for _ in range(30)]
+    assert logs[-1]["mh/expected_distance"].mean() < logs[0]["mh/expected_distance"].mean()
