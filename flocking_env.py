@@ -89,7 +89,15 @@ class FlockingConfig:
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-        non_negative = ["damping", "accel_noise", "spawn_jitter", "progress_coef", "collision_penalty", "flock_penalty", "success_bonus"]
+        non_negative = [
+            "damping",
+            "accel_noise",
+            "spawn_jitter",
+            "progress_coef",
+            "collision_penalty",
+            "flock_penalty",
+            "success_bonus",
+        ]
         for name in non_negative:
             value = getattr(self, name)
             if not np.isfinite(value) or value < 0:
@@ -221,7 +229,9 @@ class FlockingCore:
         if cfg.sensing_radius is not None:
             rel = obs[..., 4:].reshape(self.num_envs, self.n_agents, self.n_agents - 1, 4)
             seen = (self.pair_sq[:, self.self_flat, self.others_flat] <= cfg.sensing_radius**2).reshape(rel.shape[:-1] + (1,))
-            obs = np.concatenate([obs[..., :4], np.concatenate([rel * seen, seen], axis=-1).reshape(rel.shape[:2] + (-1,))], -1)
+            obs = np.concatenate(
+                [obs[..., :4], np.concatenate([rel * seen, seen], axis=-1).reshape(rel.shape[:2] + (-1,))], -1
+            )
         return obs.astype(np.float32)
 
     def step(self, actions):
@@ -350,7 +360,9 @@ class FlockingParallelEnv(ParallelEnv):
         agents = self.agents
         if terminated[0] or truncated[0]:
             self.agents = []
-        infos = {a: {key: value[0][i] if value.ndim == 2 else value[0] for key, value in info.items()} for i, a in enumerate(agents)}
+        infos = {
+            a: {key: value[0][i] if value.ndim == 2 else value[0] for key, value in info.items()} for i, a in enumerate(agents)
+        }
         return (
             {a: obs[0, i] for i, a in enumerate(agents)},
             {a: float(rewards[0, i]) for i, a in enumerate(agents)},
@@ -547,7 +559,9 @@ def make_vec_env(env_id=ENV_ID, num_envs=1, seed=None, env_kwargs=None):
     try:
         module = importlib.import_module(env_id)
     except ImportError:
-        raise ValueError(f"unknown env id {env_id!r}: use {ENV_ID!r} or an importable module path such as 'mpe2.simple_spread_v3'") from None
+        raise ValueError(
+            f"unknown env id {env_id!r}: use {ENV_ID!r} or an importable module path such as 'mpe2.simple_spread_v3'"
+        ) from None
     if not callable(getattr(module, "parallel_env", None)):
         raise ValueError(f"env id {env_id!r}: module has no parallel_env() function")
     try:
@@ -567,7 +581,13 @@ def split_observation(obs, n_agents, sensing=False):
     per_other = 5 if sensing else 4
     others = obs[..., 4:].reshape(obs.shape[:-1] + (n_agents - 1, per_other))
     seen = others[..., 4] > 0.5 if sensing else np.ones(others.shape[:-1], dtype=bool)
-    return {"velocity": obs[..., 0:2], "target": obs[..., 2:4], "rel_pos": others[..., 0:2], "rel_vel": others[..., 2:4], "seen": seen}
+    return {
+        "velocity": obs[..., 0:2],
+        "target": obs[..., 2:4],
+        "rel_pos": others[..., 0:2],
+        "rel_vel": others[..., 2:4],
+        "seen": seen,
+    }
 
 
 def greedy_policy(obs, n_agents, config=None):

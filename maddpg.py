@@ -97,7 +97,11 @@ def check_args(args):
     """Exit with a one-line message on a bad argument."""
     positive = ["batch_size", "buffer_size", "num_envs", "eval_frequency", "eval_episodes"]
     positive += ["actor_learning_rate", "critic_learning_rate"]
-    errors = [f"--{name.replace('_', '-')} must be > 0, got {getattr(args, name)}" for name in positive if not getattr(args, name) > 0]
+    errors = [
+        f"--{name.replace('_', '-')} must be > 0, got {getattr(args, name)}"
+        for name in positive
+        if not getattr(args, name) > 0
+    ]
     if not args.eval_only and not args.total_timesteps >= args.num_envs:
         errors.append(f"--total-timesteps must be >= --num-envs ({args.num_envs}), got {args.total_timesteps}")
     if args.learning_starts < 0:

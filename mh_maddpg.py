@@ -120,7 +120,11 @@ def check_args(args):
     """Exit with a one-line message on a bad argument."""
     positive = ["batch_size", "buffer_size", "num_envs", "eval_frequency", "eval_episodes"]
     positive += ["actor_learning_rate", "critic_learning_rate"]
-    errors = [f"--{name.replace('_', '-')} must be > 0, got {getattr(args, name)}" for name in positive if not getattr(args, name) > 0]
+    errors = [
+        f"--{name.replace('_', '-')} must be > 0, got {getattr(args, name)}"
+        for name in positive
+        if not getattr(args, name) > 0
+    ]
     if not args.eval_only and not args.total_timesteps >= args.num_envs:
         errors.append(f"--total-timesteps must be >= --num-envs ({args.num_envs}), got {args.total_timesteps}")
     if args.learning_starts < 0:
@@ -270,7 +274,7 @@ def expected_of(expected):
 
 
 def joint_with_expected(pi, expected):
-    """Critic i's joint action with slot i = pi[i] and the other slots = mu_i(o): (n, B, d), (n, B, n - 1, d) -> (n, B, n * d)."""
+    """Critic i's joint action, slot i = pi[i] and the others = mu_i(o): (n, B, d), (n, B, n - 1, d) -> (n, B, n * d)."""
     n, batch, act_dim = pi.shape
     slots = torch.cat([expected, pi[:, :, None]], 2)  # (n, B, n, act_dim): mu_i's n - 1 slots, then pi_i
     order = torch.tensor([[s - (s > i) if s != i else n - 1 for s in range(n)] for i in range(n)], device=pi.device)
@@ -341,7 +345,9 @@ def update(data, actor, qf, expected_actor, target_actor, qf_target, actor_optim
     pi = actor(data["observations"])  # (n_agents, batch, act_dim)
     q_own = qf(joint(data["observations"]), joint_with_own(data["actions"], pi))  # (n_agents, batch)
     actor_loss = -q_own.mean(1)  # (n_agents,)
-    mh_help_loss, gate, distance = help_loss(pi, expected_for_me, q_own.detach(), q_expected, args.eta, not args.no_selectivity)
+    mh_help_loss, gate, distance = help_loss(
+        pi, expected_for_me, q_own.detach(), q_expected, args.eta, not args.no_selectivity
+    )
     alpha = args.beta * q_own.detach().abs().mean(1)  # (n_agents,)
     mh_actor_loss = alpha * mh_help_loss + (0 if args.no_marl else actor_loss)
     actor_optimizer.zero_grad()
@@ -362,7 +368,9 @@ def update(data, actor, qf, expected_actor, target_actor, qf_target, actor_optim
     # expected-action policies (eq. 4): only mu_i moves, with the updated pi_i and Q_i held fixed
     with torch.no_grad():
         pi = actor(data["observations"])
-    expected_loss = -qf(joint(data["observations"]), joint_with_expected(pi, expected_actor(joint(data["observations"])))).mean(1)
+    expected_loss = -qf(
+        joint(data["observations"]), joint_with_expected(pi, expected_actor(joint(data["observations"])))
+    ).mean(1)
     expected_optimizer.zero_grad()
     expected_loss.sum().backward()
     expected_optimizer.step()
@@ -509,7 +517,18 @@ if __name__ == "__main__":
         # ALGO LOGIC: training.
         if global_step > args.learning_starts:
             data = rb.sample(args.batch_size)
-            logs = update(data, actor, qf, expected_actor, target_actor, qf_target, actor_optimizer, q_optimizer, expected_optimizer, args)
+            logs = update(
+                data,
+                actor,
+                qf,
+                expected_actor,
+                target_actor,
+                qf_target,
+                actor_optimizer,
+                q_optimizer,
+                expected_optimizer,
+                args,
+            )
             if iteration % 100 == 0:
                 for tag, value in logs.items():
                     writer.add_scalar(tag, value.mean().item(), global_step)
@@ -528,7 +547,15 @@ if __name__ == "__main__":
 
     if args.save_model:
         model_path = f"runs/{run_name}/{args.exp_name}.cleanrl_model"
-        torch.save({"actor": actor.state_dict(), "qf": qf.state_dict(), "expected_actor": expected_actor.state_dict(), "args": vars(args)}, model_path)
+        torch.save(
+            {
+                "actor": actor.state_dict(),
+                "qf": qf.state_dict(),
+                "expected_actor": expected_actor.state_dict(),
+                "args": vars(args),
+            },
+            model_path,
+        )
         print(f"model saved to {model_path}")
 
     writer.close()

@@ -53,15 +53,19 @@ def main():
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     print(f"n_agents = {args.n_agents}, {args.episodes} episodes per policy, seed {args.seed}\n")
-    print("| policy | success rate | mean return (per agent) | collisions / episode | episodes with a collision "
-          "| episodes with a flock break | timeouts without collision or break | mean length |")
+    print(
+        "| policy | success rate | mean return (per agent) | collisions / episode | episodes with a collision "
+        "| episodes with a flock break | timeouts without collision or break | mean length |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     for name, policy in POLICIES.items():
         s = evaluate(policy, args.episodes, args.n_agents, args.seed)
         ci = 1.96 * np.sqrt(s["success"].mean() * (1 - s["success"].mean()) / len(s["success"]))
-        print(f"| {name} | {100 * s['success'].mean():.1f}% +- {100 * ci:.1f} | {s['return'].mean():.2f} "
-              f"| {s['collisions'].mean():.2f} | {100 * (s['collisions'] > 0).mean():.1f}% "
-              f"| {100 * s['flock_broken'].mean():.1f}% | {100 * s['timeout_clean'].mean():.1f}% | {s['length'].mean():.1f} |")
+        print(
+            f"| {name} | {100 * s['success'].mean():.1f}% +- {100 * ci:.1f} | {s['return'].mean():.2f} "
+            f"| {s['collisions'].mean():.2f} | {100 * (s['collisions'] > 0).mean():.1f}% "
+            f"| {100 * s['flock_broken'].mean():.1f}% | {100 * s['timeout_clean'].mean():.1f}% | {s['length'].mean():.1f} |"
+        )
 
 
 if __name__ == "__main__":

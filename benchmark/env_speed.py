@@ -74,7 +74,9 @@ def main():
     n = args.n_agents
     rows = []
     for num_envs in (1, 16, 256, 1024):
-        rows.append((f"flocking batched core, {num_envs} envs", rate(core_stepper(num_envs, n, rng), num_envs * n, args.seconds)))
+        rows.append(
+            (f"flocking batched core, {num_envs} envs", rate(core_stepper(num_envs, n, rng), num_envs * n, args.seconds))
+        )
     rows.append(("flocking ParallelEnv", rate(parallel_stepper(flocking_env.parallel_env(n_agents=n), rng), n, args.seconds)))
     mpe = simple_spread_v3.parallel_env(N=n, continuous_actions=True, max_cycles=25)
     mpe_rate = rate(parallel_stepper(mpe, rng), n, args.seconds)

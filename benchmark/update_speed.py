@@ -24,8 +24,13 @@ import maddpg  # noqa: E402
 
 
 def fake_envs(n, obs_dim, act_dim):
-    return SimpleNamespace(n_agents=n, obs_dim=obs_dim, act_dim=act_dim, action_low=-torch.ones(n, act_dim).numpy(),
-                           action_high=torch.ones(n, act_dim).numpy())
+    return SimpleNamespace(
+        n_agents=n,
+        obs_dim=obs_dim,
+        act_dim=act_dim,
+        action_low=-torch.ones(n, act_dim).numpy(),
+        action_high=torch.ones(n, act_dim).numpy(),
+    )
 
 
 def fake_batch(n, batch, obs_dim, act_dim):
@@ -109,7 +114,10 @@ def main():
     cli = parser.parse_args()
     torch.set_num_threads(cli.threads)
     args = SimpleNamespace(gamma=0.95, tau=0.01, global_reward=False)
-    print(f"torch {torch.__version__}, {cli.threads} threads, flocking observation sizes (obs_dim = 4n), {cli.repeats} updates per cell\n")
+    print(
+        f"torch {torch.__version__}, {cli.threads} threads, flocking observation sizes (obs_dim = 4n), "
+        f"{cli.repeats} updates per cell\n"
+    )
     print("| n agents | batch | per-agent loop (ms) | maddpg.py stacked (ms) | speed-up |")
     print("|---|---|---|---|---|")
     for n in (3, 4, 8):

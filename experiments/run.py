@@ -29,8 +29,9 @@ def launch(script_spec, seed, out, extra, threads):
     with open(log_path, "w") as log:
         log.write(" ".join(shlex.quote(c) for c in cmd) + "\n")
         log.flush()
-        code = subprocess.call(cmd, cwd=out, stdout=log, stderr=subprocess.STDOUT,
-                               env={**os.environ, "OMP_NUM_THREADS": str(threads)})
+        code = subprocess.call(
+            cmd, cwd=out, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": str(threads)}
+        )
     print(f"{name} seed {seed}: exit {code} after {time.time() - start:.0f} s -> {log_path}", flush=True)
     return code
 

@@ -164,7 +164,7 @@ def test_success_terminates_with_bonus_only_when_clean():
 def test_time_limit_is_truncation_not_termination():
     env = flocking_env.parallel_env(max_cycles=7)
     env.reset(seed=0)
-    for t in range(7):
+    for _ in range(7):
         _, _, terminations, truncations, _ = env.step({a: np.zeros(2, dtype=np.float32) for a in env.agents})
     assert all(truncations.values()) and not any(terminations.values())
     assert env.agents == []
@@ -238,7 +238,7 @@ def test_vec_env_autoreset_final_obs_and_episode_stats():
     obs = env.reset()
     assert obs.shape == (3, 4, env.obs_dim)
     total = np.zeros((3, 4))
-    for t in range(5):
+    for _ in range(5):
         next_obs, rewards, terminations, truncations, infos = env.step(np.zeros((3, 4, 2)))
         total += rewards
     assert truncations.all() and not terminations.any()

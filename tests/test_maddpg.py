@@ -12,8 +12,13 @@ import maddpg
 
 
 def fake_envs(n=3, obs_dim=5, act_dim=2):
-    return SimpleNamespace(n_agents=n, obs_dim=obs_dim, act_dim=act_dim, action_low=-np.ones((n, act_dim), np.float32),
-                           action_high=np.ones((n, act_dim), np.float32))
+    return SimpleNamespace(
+        n_agents=n,
+        obs_dim=obs_dim,
+        act_dim=act_dim,
+        action_low=-np.ones((n, act_dim), np.float32),
+        action_high=np.ones((n, act_dim), np.float32),
+    )
 
 
 def batch(n=3, b=7, obs_dim=5, act_dim=2, seed=0):
@@ -72,16 +77,21 @@ def test_update_critic_loss_and_target_by_hand():
         for i in range(3):
             q_next = qf_target(joint_next.expand(3, -1, -1), torch.zeros(3, 7, 0))[i]
             y = data["rewards"][i] + 0.9 * (1 - data["terminations"][i]) * q_next  # terminated: y = r; truncated: bootstrap
-            q = qf(torch.cat(list(data["observations"]), -1).expand(3, -1, -1),
-                   torch.cat(list(data["actions"]), -1).expand(3, -1, -1))[i]
+            q = qf(
+                torch.cat(list(data["observations"]), -1).expand(3, -1, -1),
+                torch.cat(list(data["actions"]), -1).expand(3, -1, -1),
+            )[i]
             expected.append(F.mse_loss(q, y))
         pi = actor(data["observations"])
         actor_expected = []
         for i in range(3):
             acts = list(data["actions"])
             acts[i] = pi[i]
-            actor_expected.append(-qf(torch.cat(list(data["observations"]), -1).expand(3, -1, -1),
-                                      torch.cat(acts, -1).expand(3, -1, -1))[i].mean())
+            actor_expected.append(
+                -qf(torch.cat(list(data["observations"]), -1).expand(3, -1, -1), torch.cat(acts, -1).expand(3, -1, -1))[
+                    i
+                ].mean()
+            )
     a_opt = torch.optim.Adam(actor.parameters(), lr=1e-3)
     q_opt = torch.optim.Adam(qf.parameters(), lr=1e-3)
     logs = maddpg.update(data, actor, qf, target_actor, qf_target, a_opt, q_opt, args)
@@ -121,6 +131,7 @@ def test_soft_target_update():
     actor, qf, target_actor, qf_target = networks(envs)
     before = qf_target.fc1.weight.clone()
     args = SimpleNamespace(gamma=0.9, tau=0.25, global_reward=False)
-    maddpg.update(data, actor, qf, target_actor, qf_target, torch.optim.Adam(actor.parameters()),
-                  torch.optim.Adam(qf.parameters()), args)
+    maddpg.update(
+        data, actor, qf, target_actor, qf_target, torch.optim.Adam(actor.parameters()), torch.optim.Adam(qf.parameters()), args
+    )
     torch.testing.assert_close(qf_target.fc1.weight, 0.75 * before + 0.25 * qf.fc1.weight)

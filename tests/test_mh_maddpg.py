@@ -13,8 +13,13 @@ import mh_maddpg
 
 
 def fake_envs(n=3, obs_dim=5, act_dim=2):
-    return SimpleNamespace(n_agents=n, obs_dim=obs_dim, act_dim=act_dim, action_low=-np.ones((n, act_dim), np.float32),
-                           action_high=np.ones((n, act_dim), np.float32))
+    return SimpleNamespace(
+        n_agents=n,
+        obs_dim=obs_dim,
+        act_dim=act_dim,
+        action_low=-np.ones((n, act_dim), np.float32),
+        action_high=np.ones((n, act_dim), np.float32),
+    )
 
 
 def batch(n=3, b=7, obs_dim=5, act_dim=2, seed=0):
@@ -103,8 +108,10 @@ def test_no_gradient_reaches_mu_or_the_critic_through_the_help_loss():
     expected_for_me = mh_maddpg.expected_of(expected_actor(mh_maddpg.joint(data["observations"])))  # with graph
     pi = actor(data["observations"])
     q_own = qf(mh_maddpg.joint(data["observations"]), mh_maddpg.joint_with_own(data["actions"], pi))
-    q_expected = qf(mh_maddpg.joint(data["observations"]).repeat(1, 2, 1),
-                    mh_maddpg.joint_with_own(data["actions"].repeat(1, 2, 1), expected_for_me.flatten(1, 2))).unflatten(1, (2, 7))
+    q_expected = qf(
+        mh_maddpg.joint(data["observations"]).repeat(1, 2, 1),
+        mh_maddpg.joint_with_own(data["actions"].repeat(1, 2, 1), expected_for_me.flatten(1, 2)),
+    ).unflatten(1, (2, 7))
     loss, gate, _ = mh_maddpg.help_loss(pi, expected_for_me, q_own.detach(), q_expected, eta=0.05)
     assert gate.sum() > 0
     loss.sum().backward()
@@ -155,7 +162,9 @@ def test_alpha_is_beta_times_batch_mean_abs_q():
     setup = mh_setup(envs)
     actor, qf = setup[0], setup[1]
     with torch.no_grad():
-        q_own = qf(mh_maddpg.joint(data["observations"]), mh_maddpg.joint_with_own(data["actions"], actor(data["observations"])))
+        q_own = qf(
+            mh_maddpg.joint(data["observations"]), mh_maddpg.joint_with_own(data["actions"], actor(data["observations"]))
+        )
     logs = mh_update(data, setup, mh_args(beta=2.5))
     torch.testing.assert_close(logs["mh/alpha"], 2.5 * q_own.abs().mean(1))
     torch.testing.assert_close(logs["mh/actor_loss"], logs["losses/actor_loss"] + logs["mh/alpha"] * logs["mh/help_loss"])

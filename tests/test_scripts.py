@@ -18,14 +18,26 @@ import flocking_env
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCRIPTS = ["maddpg.py", "mh_maddpg.py"]
 MH_SCRIPTS = [s for s in SCRIPTS if s.startswith("mh_")]
-TINY = ["--total-timesteps", "600", "--learning-starts", "200", "--batch-size", "64", "--eval-frequency", "300",
-        "--eval-episodes", "4", "--no-cuda"]
+TINY = [
+    "--total-timesteps",
+    "600",
+    "--learning-starts",
+    "200",
+    "--batch-size",
+    "64",
+    "--eval-frequency",
+    "300",
+    "--eval-episodes",
+    "4",
+    "--no-cuda",
+]
 
 
 def run(script, *args, cwd, timeout=300):
     env = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "offline"}
-    return subprocess.run([sys.executable, os.path.join(ROOT, script), *args], cwd=cwd, capture_output=True, text=True,
-                          timeout=timeout, env=env)
+    return subprocess.run(
+        [sys.executable, os.path.join(ROOT, script), *args], cwd=cwd, capture_output=True, text=True, timeout=timeout, env=env
+    )
 
 
 def eval_lines(stdout):
@@ -153,8 +165,21 @@ def random_policy_return(episodes=32, seed=0):
 
 @pytest.mark.parametrize("script", SCRIPTS)
 def test_short_run_learns(script, tmp_path):
-    args = ["--n-agents", "2", "--env-kwargs", json.dumps(EASY), "--total-timesteps", "20000", "--learning-starts", "2000",
-            "--eval-frequency", "5000", "--no-cuda", "--seed", "1"]
+    args = [
+        "--n-agents",
+        "2",
+        "--env-kwargs",
+        json.dumps(EASY),
+        "--total-timesteps",
+        "20000",
+        "--learning-starts",
+        "2000",
+        "--eval-frequency",
+        "5000",
+        "--no-cuda",
+        "--seed",
+        "1",
+    ]
     result = run(script, *args, cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     final_return, final_success = (float(x) for x in eval_lines(result.stdout)[-1][1:])
