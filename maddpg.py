@@ -242,39 +242,40 @@ class ReplayBuffer:
         }
 
 
-def update(data, actor, qf, target_actor, qf_target, actor_optimizer, q_optimizer, args):
+def update(data, actor, qf1, target_actor, qf1_target, actor_optimizer, q_optimizer, args):
     """One training update of all agents on a minibatch, in the order of Algorithm 1; returns per-agent logs."""
     n_agents = data["rewards"].shape[0]
     rewards = data["rewards"].sum(0, keepdim=True).expand(n_agents, -1) if args.global_reward else data["rewards"]
+    logs = {}
 
     # actors (eq. 3): each agent's own action from its actor, the others' from the buffer
     pi = actor(data["observations"])  # (n_agents, batch, act_dim)
-    actor_loss = -qf(joint(data["observations"]), joint_with_own(data["actions"], pi)).mean(1)  # (n_agents,)
+    actor_loss = -qf1(joint(data["observations"]), joint_with_own(data["actions"], pi)).mean(1)  # (n_agents,)
     actor_optimizer.zero_grad()
     actor_loss.sum().backward()
     actor_optimizer.step()
+    logs["losses/actor_loss"] = actor_loss.detach()
 
     # critics (eq. 1-2)
     with torch.no_grad():
         next_actions = target_actor(data["next_observations"])
-        qf_next_target = qf_target(joint(data["next_observations"]), joint(next_actions))
-        next_q_value = rewards + args.gamma * (1 - data["terminations"]) * qf_next_target  # (n_agents, batch)
-    qf_a_values = qf(joint(data["observations"]), joint(data["actions"]))
-    qf_loss = F.mse_loss(qf_a_values, next_q_value, reduction="none").mean(1)  # (n_agents,)
+        qf1_next_target = qf1_target(joint(data["next_observations"]), joint(next_actions))
+        next_q_value = rewards + args.gamma * (1 - data["terminations"]) * qf1_next_target  # (n_agents, batch)
+    qf1_a_values = qf1(joint(data["observations"]), joint(data["actions"]))
+    qf1_loss = F.mse_loss(qf1_a_values, next_q_value, reduction="none").mean(1)  # (n_agents,)
     q_optimizer.zero_grad()
-    qf_loss.sum().backward()
+    qf1_loss.sum().backward()
     q_optimizer.step()
 
     # update the target networks
     with torch.no_grad():
         for param, target_param in zip(actor.parameters(), target_actor.parameters()):
             target_param.lerp_(param, args.tau)
-        for param, target_param in zip(qf.parameters(), qf_target.parameters()):
+        for param, target_param in zip(qf1.parameters(), qf1_target.parameters()):
             target_param.lerp_(param, args.tau)
-    return {
-        "losses/qf_values": qf_a_values.detach().mean(1),
-        "losses/qf_loss": qf_loss.detach(),
-        "losses/actor_loss": actor_loss.detach(),
+    return logs | {
+        "losses/qf_values": qf1_a_values.detach().mean(1),
+        "losses/qf_loss": qf1_loss.detach(),
     }
 
 
@@ -321,19 +322,19 @@ if __name__ == "__main__":
     n_agents = envs.n_agents
 
     actor = Actor(envs).to(device)
-    qf = QNetwork(envs).to(device)
+    qf1 = QNetwork(envs).to(device)
     if args.load_model is not None:
         checkpoint = torch.load(args.load_model, map_location=device)
         try:
             actor.load_state_dict(checkpoint["actor"])
-            qf.load_state_dict(checkpoint["qf"])
+            qf1.load_state_dict(checkpoint["qf1"])
         except (KeyError, RuntimeError):
             sys.exit(f"{args.exp_name}.py: error: {args.load_model} was not saved by {args.exp_name}.py for this environment")
     target_actor = Actor(envs).to(device)
-    qf_target = QNetwork(envs).to(device)
+    qf1_target = QNetwork(envs).to(device)
     target_actor.load_state_dict(actor.state_dict())
-    qf_target.load_state_dict(qf.state_dict())
-    q_optimizer = optim.Adam(qf.parameters(), lr=args.critic_learning_rate, fused=True)
+    qf1_target.load_state_dict(qf1.state_dict())
+    q_optimizer = optim.Adam(qf1.parameters(), lr=args.critic_learning_rate, fused=True)
     actor_optimizer = optim.Adam(actor.parameters(), lr=args.actor_learning_rate, fused=True)
 
     if args.eval_only:
@@ -398,7 +399,7 @@ if __name__ == "__main__":
         # ALGO LOGIC: training.
         if global_step > args.learning_starts:
             data = rb.sample(args.batch_size)
-            logs = update(data, actor, qf, target_actor, qf_target, actor_optimizer, q_optimizer, args)
+            logs = update(data, actor, qf1, target_actor, qf1_target, actor_optimizer, q_optimizer, args)
             if iteration % 100 == 0:
                 for tag, value in logs.items():
                     writer.add_scalar(tag, value.mean().item(), global_step)
@@ -417,7 +418,7 @@ if __name__ == "__main__":
 
     if args.save_model:
         model_path = f"runs/{run_name}/{args.exp_name}.cleanrl_model"
-        torch.save({"actor": actor.state_dict(), "qf": qf.state_dict(), "args": vars(args)}, model_path)
+        torch.save({"actor": actor.state_dict(), "qf1": qf1.state_dict(), "args": vars(args)}, model_path)
         print(f"model saved to {model_path}")
 
     writer.close()

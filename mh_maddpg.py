@@ -326,24 +326,25 @@ class ReplayBuffer:
         }
 
 
-def update(data, actor, qf, expected_actor, target_actor, qf_target, actor_optimizer, q_optimizer, expected_optimizer, args):
+def update(data, actor, qf1, expected_actor, target_actor, qf1_target, actor_optimizer, q_optimizer, expected_optimizer, args):
     """One training update of all agents on a minibatch, in the order of Algorithm 1; returns per-agent logs."""
     n_agents = data["rewards"].shape[0]
     rewards = data["rewards"].sum(0, keepdim=True).expand(n_agents, -1) if args.global_reward else data["rewards"]
+    logs = {}
 
     # expected actions for every agent i from every mu_j, j != i
     with torch.no_grad():
         expected_for_me = expected_of(expected_actor(joint(data["observations"])))  # (n_agents, n_agents - 1, batch, act_dim)
         batch = data["actions"].shape[1]
         others_actions = data["actions"].repeat(1, n_agents - 1, 1)  # (n_agents, (n_agents - 1) * batch, act_dim)
-        q_expected = qf(
+        q_expected = qf1(
             joint(data["observations"]).repeat(1, n_agents - 1, 1),
             joint_with_own(others_actions, expected_for_me.flatten(1, 2)),
         ).unflatten(1, (n_agents - 1, batch))  # (n_agents, n_agents - 1, batch): Q_i(o, a_i = mu_j(o, i))
 
     # actors (eq. 6): the MADDPG loss (eq. 3) plus alpha_i (eq. 7) times the help loss (eq. 5)
     pi = actor(data["observations"])  # (n_agents, batch, act_dim)
-    q_own = qf(joint(data["observations"]), joint_with_own(data["actions"], pi))  # (n_agents, batch)
+    q_own = qf1(joint(data["observations"]), joint_with_own(data["actions"], pi))  # (n_agents, batch)
     actor_loss = -q_own.mean(1)  # (n_agents,)
     mh_help_loss, gate, distance = help_loss(
         pi, expected_for_me, q_own.detach(), q_expected, args.eta, not args.no_selectivity
@@ -353,44 +354,44 @@ def update(data, actor, qf, expected_actor, target_actor, qf_target, actor_optim
     actor_optimizer.zero_grad()
     mh_actor_loss.sum().backward()
     actor_optimizer.step()
+    logs["losses/actor_loss"] = actor_loss.detach()
 
     # critics (eq. 1-2)
     with torch.no_grad():
         next_actions = target_actor(data["next_observations"])
-        qf_next_target = qf_target(joint(data["next_observations"]), joint(next_actions))
-        next_q_value = rewards + args.gamma * (1 - data["terminations"]) * qf_next_target  # (n_agents, batch)
-    qf_a_values = qf(joint(data["observations"]), joint(data["actions"]))
-    qf_loss = F.mse_loss(qf_a_values, next_q_value, reduction="none").mean(1)  # (n_agents,)
+        qf1_next_target = qf1_target(joint(data["next_observations"]), joint(next_actions))
+        next_q_value = rewards + args.gamma * (1 - data["terminations"]) * qf1_next_target  # (n_agents, batch)
+    qf1_a_values = qf1(joint(data["observations"]), joint(data["actions"]))
+    qf1_loss = F.mse_loss(qf1_a_values, next_q_value, reduction="none").mean(1)  # (n_agents,)
     q_optimizer.zero_grad()
-    qf_loss.sum().backward()
+    qf1_loss.sum().backward()
     q_optimizer.step()
 
     # expected-action policies (eq. 4): only mu_i moves, with the updated pi_i and Q_i held fixed
     with torch.no_grad():
         pi = actor(data["observations"])
-    expected_loss = -qf(
+    expected_loss = -qf1(
         joint(data["observations"]), joint_with_expected(pi, expected_actor(joint(data["observations"])))
     ).mean(1)
     expected_optimizer.zero_grad()
     expected_loss.sum().backward()
     expected_optimizer.step()
+    logs["mh/actor_loss"] = mh_actor_loss.detach()
+    logs["mh/alpha"] = alpha
+    logs["mh/help_loss"] = mh_help_loss.detach()
+    logs["mh/gate_open_fraction"] = gate.mean(dim=(1, 2))
+    logs["mh/expected_loss"] = expected_loss.detach()
+    logs["mh/expected_distance"] = distance.detach().mean(dim=(1, 2))
 
     # update the target networks
     with torch.no_grad():
         for param, target_param in zip(actor.parameters(), target_actor.parameters()):
             target_param.lerp_(param, args.tau)
-        for param, target_param in zip(qf.parameters(), qf_target.parameters()):
+        for param, target_param in zip(qf1.parameters(), qf1_target.parameters()):
             target_param.lerp_(param, args.tau)
-    return {
-        "losses/qf_values": qf_a_values.detach().mean(1),
-        "losses/qf_loss": qf_loss.detach(),
-        "losses/actor_loss": actor_loss.detach(),
-        "mh/actor_loss": mh_actor_loss.detach(),
-        "mh/alpha": alpha,
-        "mh/help_loss": mh_help_loss.detach(),
-        "mh/gate_open_fraction": gate.mean(dim=(1, 2)),
-        "mh/expected_loss": expected_loss.detach(),
-        "mh/expected_distance": distance.detach().mean(dim=(1, 2)),
+    return logs | {
+        "losses/qf_values": qf1_a_values.detach().mean(1),
+        "losses/qf_loss": qf1_loss.detach(),
     }
 
 
@@ -437,21 +438,21 @@ if __name__ == "__main__":
     n_agents = envs.n_agents
 
     actor = Actor(envs).to(device)
-    qf = QNetwork(envs).to(device)
+    qf1 = QNetwork(envs).to(device)
     expected_actor = ExpectedActor(envs).to(device)
     if args.load_model is not None:
         checkpoint = torch.load(args.load_model, map_location=device)
         try:
             actor.load_state_dict(checkpoint["actor"])
-            qf.load_state_dict(checkpoint["qf"])
+            qf1.load_state_dict(checkpoint["qf1"])
             expected_actor.load_state_dict(checkpoint["expected_actor"])
         except (KeyError, RuntimeError):
             sys.exit(f"{args.exp_name}.py: error: {args.load_model} was not saved by {args.exp_name}.py for this environment")
     target_actor = Actor(envs).to(device)
-    qf_target = QNetwork(envs).to(device)
+    qf1_target = QNetwork(envs).to(device)
     target_actor.load_state_dict(actor.state_dict())
-    qf_target.load_state_dict(qf.state_dict())
-    q_optimizer = optim.Adam(qf.parameters(), lr=args.critic_learning_rate, fused=True)
+    qf1_target.load_state_dict(qf1.state_dict())
+    q_optimizer = optim.Adam(qf1.parameters(), lr=args.critic_learning_rate, fused=True)
     actor_optimizer = optim.Adam(actor.parameters(), lr=args.actor_learning_rate, fused=True)
     expected_optimizer = optim.Adam(expected_actor.parameters(), lr=args.actor_learning_rate, fused=True)
 
@@ -520,10 +521,10 @@ if __name__ == "__main__":
             logs = update(
                 data,
                 actor,
-                qf,
+                qf1,
                 expected_actor,
                 target_actor,
-                qf_target,
+                qf1_target,
                 actor_optimizer,
                 q_optimizer,
                 expected_optimizer,
@@ -550,7 +551,7 @@ if __name__ == "__main__":
         torch.save(
             {
                 "actor": actor.state_dict(),
-                "qf": qf.state_dict(),
+                "qf1": qf1.state_dict(),
                 "expected_actor": expected_actor.state_dict(),
                 "args": vars(args),
             },

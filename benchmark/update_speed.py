@@ -91,11 +91,11 @@ class PerAgentMADDPG:
 
 def stacked_maddpg(n, obs_dim, act_dim, args):
     envs = fake_envs(n, obs_dim, act_dim)
-    actor, qf = maddpg.Actor(envs), maddpg.QNetwork(envs)
-    target_actor, qf_target = copy.deepcopy(actor), copy.deepcopy(qf)
+    actor, qf1 = maddpg.Actor(envs), maddpg.QNetwork(envs)
+    target_actor, qf1_target = copy.deepcopy(actor), copy.deepcopy(qf1)
     actor_opt = torch.optim.Adam(actor.parameters(), lr=1e-3, fused=True)
-    q_opt = torch.optim.Adam(qf.parameters(), lr=1e-3, fused=True)
-    return lambda data: maddpg.update(data, actor, qf, target_actor, qf_target, actor_opt, q_opt, args)
+    q_opt = torch.optim.Adam(qf1.parameters(), lr=1e-3, fused=True)
+    return lambda data: maddpg.update(data, actor, qf1, target_actor, qf1_target, actor_opt, q_opt, args)
 
 
 def ms_per_call(fn, data, repeats):

@@ -34,8 +34,8 @@ def batch(n=3, b=7, obs_dim=5, act_dim=2, seed=0):
 
 def networks(envs, seed=0):
     torch.manual_seed(seed)
-    actor, qf = maddpg.Actor(envs), maddpg.QNetwork(envs)
-    return actor, qf, copy.deepcopy(actor), copy.deepcopy(qf)
+    actor, qf1 = maddpg.Actor(envs), maddpg.QNetwork(envs)
+    return actor, qf1, copy.deepcopy(actor), copy.deepcopy(qf1)
 
 
 def test_stacked_linear_is_n_independent_linears():
@@ -68,16 +68,16 @@ def test_actor_action_bounds():
 def test_update_critic_loss_and_target_by_hand():
     envs = fake_envs()
     data = batch()
-    actor, qf, target_actor, qf_target = networks(envs)
+    actor, qf1, target_actor, qf1_target = networks(envs)
     args = SimpleNamespace(gamma=0.9, tau=0.01, global_reward=False)
     with torch.no_grad():
         next_a = [target_actor(data["next_observations"])[i] for i in range(3)]
         joint_next = torch.cat(list(data["next_observations"]) + next_a, -1)
         expected = []
         for i in range(3):
-            q_next = qf_target(joint_next.expand(3, -1, -1), torch.zeros(3, 7, 0))[i]
+            q_next = qf1_target(joint_next.expand(3, -1, -1), torch.zeros(3, 7, 0))[i]
             y = data["rewards"][i] + 0.9 * (1 - data["terminations"][i]) * q_next  # terminated: y = r; truncated: bootstrap
-            q = qf(
+            q = qf1(
                 torch.cat(list(data["observations"]), -1).expand(3, -1, -1),
                 torch.cat(list(data["actions"]), -1).expand(3, -1, -1),
             )[i]
@@ -88,13 +88,13 @@ def test_update_critic_loss_and_target_by_hand():
             acts = list(data["actions"])
             acts[i] = pi[i]
             actor_expected.append(
-                -qf(torch.cat(list(data["observations"]), -1).expand(3, -1, -1), torch.cat(acts, -1).expand(3, -1, -1))[
+                -qf1(torch.cat(list(data["observations"]), -1).expand(3, -1, -1), torch.cat(acts, -1).expand(3, -1, -1))[
                     i
                 ].mean()
             )
     a_opt = torch.optim.Adam(actor.parameters(), lr=1e-3)
-    q_opt = torch.optim.Adam(qf.parameters(), lr=1e-3)
-    logs = maddpg.update(data, actor, qf, target_actor, qf_target, a_opt, q_opt, args)
+    q_opt = torch.optim.Adam(qf1.parameters(), lr=1e-3)
+    logs = maddpg.update(data, actor, qf1, target_actor, qf1_target, a_opt, q_opt, args)
     torch.testing.assert_close(logs["losses/actor_loss"], torch.stack(actor_expected))
     # the critic is evaluated after the actor step, which does not change it
     torch.testing.assert_close(logs["losses/qf_loss"], torch.stack(expected))
@@ -106,20 +106,20 @@ def test_global_reward_trains_every_critic_on_the_sum():
     summed = dict(data, rewards=data["rewards"].sum(0, keepdim=True).expand(3, -1).clone())
     logs = []
     for d, global_reward in ((data, True), (summed, False)):
-        actor, qf, target_actor, qf_target = networks(envs)
+        actor, qf1, target_actor, qf1_target = networks(envs)
         a_opt = torch.optim.Adam(actor.parameters(), lr=1e-3)
-        q_opt = torch.optim.Adam(qf.parameters(), lr=1e-3)
+        q_opt = torch.optim.Adam(qf1.parameters(), lr=1e-3)
         args = SimpleNamespace(gamma=0.9, tau=0.01, global_reward=global_reward)
-        logs.append(maddpg.update(d, actor, qf, target_actor, qf_target, a_opt, q_opt, args))
+        logs.append(maddpg.update(d, actor, qf1, target_actor, qf1_target, a_opt, q_opt, args))
     torch.testing.assert_close(logs[0]["losses/qf_loss"], logs[1]["losses/qf_loss"])
 
 
 def test_actor_gradient_reaches_only_its_own_actor():
     envs = fake_envs()
     data = batch()
-    actor, qf, _, _ = networks(envs)
+    actor, qf1, _, _ = networks(envs)
     pi = actor(data["observations"])
-    loss = -qf(maddpg.joint(data["observations"]), maddpg.joint_with_own(data["actions"], pi)).mean(1)
+    loss = -qf1(maddpg.joint(data["observations"]), maddpg.joint_with_own(data["actions"], pi)).mean(1)
     loss[1].backward()
     grad = actor.fc1.weight.grad
     assert grad[1].abs().sum() > 0 and grad[0].abs().sum() == 0 and grad[2].abs().sum() == 0
@@ -128,10 +128,17 @@ def test_actor_gradient_reaches_only_its_own_actor():
 def test_soft_target_update():
     envs = fake_envs()
     data = batch()
-    actor, qf, target_actor, qf_target = networks(envs)
-    before = qf_target.fc1.weight.clone()
+    actor, qf1, target_actor, qf1_target = networks(envs)
+    before = qf1_target.fc1.weight.clone()
     args = SimpleNamespace(gamma=0.9, tau=0.25, global_reward=False)
     maddpg.update(
-        data, actor, qf, target_actor, qf_target, torch.optim.Adam(actor.parameters()), torch.optim.Adam(qf.parameters()), args
+        data,
+        actor,
+        qf1,
+        target_actor,
+        qf1_target,
+        torch.optim.Adam(actor.parameters()),
+        torch.optim.Adam(qf1.parameters()),
+        args,
     )
-    torch.testing.assert_close(qf_target.fc1.weight, 0.75 * before + 0.25 * qf.fc1.weight)
+    torch.testing.assert_close(qf1_target.fc1.weight, 0.75 * before + 0.25 * qf1.fc1.weight)

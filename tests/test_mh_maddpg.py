@@ -40,15 +40,15 @@ def mh_args(**overrides):
 
 def mh_setup(envs, seed=0):
     torch.manual_seed(seed)
-    actor, qf = mh_maddpg.Actor(envs), mh_maddpg.QNetwork(envs)
+    actor, qf1 = mh_maddpg.Actor(envs), mh_maddpg.QNetwork(envs)
     expected_actor = mh_maddpg.ExpectedActor(envs)
-    opts = [torch.optim.Adam(m.parameters(), lr=1e-3) for m in (actor, qf, expected_actor)]
-    return actor, qf, expected_actor, copy.deepcopy(actor), copy.deepcopy(qf), opts
+    opts = [torch.optim.Adam(m.parameters(), lr=1e-3) for m in (actor, qf1, expected_actor)]
+    return actor, qf1, expected_actor, copy.deepcopy(actor), copy.deepcopy(qf1), opts
 
 
 def mh_update(data, setup, args):
-    actor, qf, expected_actor, target_actor, qf_target, (a_opt, q_opt, e_opt) = setup
-    return mh_maddpg.update(data, actor, qf, expected_actor, target_actor, qf_target, a_opt, q_opt, e_opt, args)
+    actor, qf1, expected_actor, target_actor, qf1_target, (a_opt, q_opt, e_opt) = setup
+    return mh_maddpg.update(data, actor, qf1, expected_actor, target_actor, qf1_target, a_opt, q_opt, e_opt, args)
 
 
 # Indexing ------------------------------------------------------------------------------------------------------------
@@ -104,11 +104,11 @@ def test_help_loss_averages_over_the_other_agents_with_an_unsquared_norm():
 def test_no_gradient_reaches_mu_or_the_critic_through_the_help_loss():
     envs = fake_envs()
     data = batch()
-    actor, qf, expected_actor, _, _, _ = mh_setup(envs)
+    actor, qf1, expected_actor, _, _, _ = mh_setup(envs)
     expected_for_me = mh_maddpg.expected_of(expected_actor(mh_maddpg.joint(data["observations"])))  # with graph
     pi = actor(data["observations"])
-    q_own = qf(mh_maddpg.joint(data["observations"]), mh_maddpg.joint_with_own(data["actions"], pi))
-    q_expected = qf(
+    q_own = qf1(mh_maddpg.joint(data["observations"]), mh_maddpg.joint_with_own(data["actions"], pi))
+    q_expected = qf1(
         mh_maddpg.joint(data["observations"]).repeat(1, 2, 1),
         mh_maddpg.joint_with_own(data["actions"].repeat(1, 2, 1), expected_for_me.flatten(1, 2)),
     ).unflatten(1, (2, 7))
@@ -116,7 +116,7 @@ def test_no_gradient_reaches_mu_or_the_critic_through_the_help_loss():
     assert gate.sum() > 0
     loss.sum().backward()
     assert all(p.grad is None for p in expected_actor.parameters())
-    assert all(p.grad is None for p in qf.parameters())
+    assert all(p.grad is None for p in qf1.parameters())
     assert actor.fc1.weight.grad.abs().sum() > 0
 
 
@@ -126,11 +126,11 @@ def test_no_gradient_reaches_mu_or_the_critic_through_the_help_loss():
 def test_expected_action_loss_moves_only_mu_i():
     envs = fake_envs()
     data = batch()
-    actor, qf, expected_actor, _, _, _ = mh_setup(envs)
+    actor, qf1, expected_actor, _, _, _ = mh_setup(envs)
     with torch.no_grad():
         pi = actor(data["observations"])
     joint_obs = mh_maddpg.joint(data["observations"])
-    expected_loss = -qf(joint_obs, mh_maddpg.joint_with_expected(pi, expected_actor(joint_obs))).mean(1)
+    expected_loss = -qf1(joint_obs, mh_maddpg.joint_with_expected(pi, expected_actor(joint_obs))).mean(1)
     expected_loss[1].backward()
     grad = expected_actor.fc1.weight.grad
     assert grad[1].abs().sum() > 0 and grad[0].abs().sum() == 0 and grad[2].abs().sum() == 0
@@ -144,9 +144,9 @@ def test_update_steps_mu_but_the_expected_loss_does_not_move_actor_or_critic():
     reference = mh_setup(envs)
     mh_update(data, setup, mh_args(beta=0.0))
     # the same update on the twin setup without the expected-action policy step
-    actor, qf, expected_actor, target_actor, qf_target, (a_opt, q_opt, e_opt) = reference
+    actor, qf1, expected_actor, target_actor, qf1_target, (a_opt, q_opt, e_opt) = reference
     e_opt.step = lambda: None
-    mh_maddpg.update(data, actor, qf, expected_actor, target_actor, qf_target, a_opt, q_opt, e_opt, mh_args(beta=0.0))
+    mh_maddpg.update(data, actor, qf1, expected_actor, target_actor, qf1_target, a_opt, q_opt, e_opt, mh_args(beta=0.0))
     for moved, still in ((setup[0], reference[0]), (setup[1], reference[1])):
         for p, q in zip(moved.parameters(), still.parameters()):
             torch.testing.assert_close(p, q)
@@ -160,9 +160,9 @@ def test_alpha_is_beta_times_batch_mean_abs_q():
     envs = fake_envs()
     data = batch()
     setup = mh_setup(envs)
-    actor, qf = setup[0], setup[1]
+    actor, qf1 = setup[0], setup[1]
     with torch.no_grad():
-        q_own = qf(
+        q_own = qf1(
             mh_maddpg.joint(data["observations"]), mh_maddpg.joint_with_own(data["actions"], actor(data["observations"]))
         )
     logs = mh_update(data, setup, mh_args(beta=2.5))
@@ -186,13 +186,13 @@ def test_beta_zero_is_maddpg(global_reward):
     data = batch()
     setup = mh_setup(envs)
     torch.manual_seed(0)
-    actor, qf = maddpg.Actor(envs), maddpg.QNetwork(envs)
-    target_actor, qf_target = copy.deepcopy(actor), copy.deepcopy(qf)
-    a_opt, q_opt = torch.optim.Adam(actor.parameters(), lr=1e-3), torch.optim.Adam(qf.parameters(), lr=1e-3)
+    actor, qf1 = maddpg.Actor(envs), maddpg.QNetwork(envs)
+    target_actor, qf1_target = copy.deepcopy(actor), copy.deepcopy(qf1)
+    a_opt, q_opt = torch.optim.Adam(actor.parameters(), lr=1e-3), torch.optim.Adam(qf1.parameters(), lr=1e-3)
     for _ in range(3):
         mh_update(data, setup, mh_args(beta=0.0, global_reward=global_reward))
-        maddpg.update(data, actor, qf, target_actor, qf_target, a_opt, q_opt, mh_args(global_reward=global_reward))
-    for mh_net, net in zip(setup[:2] + setup[3:5], (actor, qf, target_actor, qf_target)):
+        maddpg.update(data, actor, qf1, target_actor, qf1_target, a_opt, q_opt, mh_args(global_reward=global_reward))
+    for mh_net, net in zip(setup[:2] + setup[3:5], (actor, qf1, target_actor, qf1_target)):
         for p, q in zip(mh_net.parameters(), net.parameters()):
             torch.testing.assert_close(p, q)
 

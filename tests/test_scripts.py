@@ -16,7 +16,7 @@ import tyro
 import flocking_env
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-SCRIPTS = ["maddpg.py", "mh_maddpg.py"]
+SCRIPTS = ["maddpg.py", "mh_maddpg.py", "matd3.py", "mh_matd3.py"]
 MH_SCRIPTS = [s for s in SCRIPTS if s.startswith("mh_")]
 TINY = [
     "--total-timesteps",
@@ -136,6 +136,12 @@ MH_BAD_ARGS = [
 @pytest.mark.parametrize("script", MH_SCRIPTS)
 @pytest.mark.parametrize("bad", MH_BAD_ARGS, ids=lambda bad: " ".join(bad))
 def test_mutual_help_bad_arguments(script, bad, capsys):
+    check_in_process(script, bad, capsys)
+
+
+@pytest.mark.parametrize("script", ["matd3.py", "mh_matd3.py"])
+@pytest.mark.parametrize("bad", [["--policy-frequency", "0"], ["--noise-clip", "-1"]], ids=lambda bad: " ".join(bad))
+def test_td3_bad_arguments(script, bad, capsys):
     check_in_process(script, bad, capsys)
 
 

@@ -1,0 +1,621 @@
+# docs and experiment results: docs/matd3.md
+"""MH-MATD3: Mutual-Help MARL (Qiu et al., ICASSP 2023) built on MATD3; `diff matd3.py mh_matd3.py` is what it adds.
+
+Each agent i also learns an expected-action policy mu_i(o) -> the actions it expects of every other agent, and
+selectively imitates what the others expect of it:
+    expected (eq. 4): -Q_i(o, a_i = pi_i(o_i), a_-i = mu_i(o)), only mu_i is updated by it
+    help     (eq. 5): mean_batch 1/(n-1) sum_{j != i} ||pi_i(o_i) - mu_j(o, i)||_2 * gate_ij,
+                      gate_ij = step(Q_i(o, a_i = mu_j(o, i)) + eta - Q_i(o, a_i = pi_i(o_i))), step(x) = 1 if x > 0 else 0
+    actor    (eq. 6): L_actor_i + alpha_i * L_help_i,  alpha_i = beta * mean_batch |Q_i(o, a_i = pi_i(o_i))| (eq. 7, detached)
+The other agents' actions inside Q_i come from the buffer; the gate and mu_j(o, i) carry no gradient. mu_i reads the
+joint observation, has tanh outputs in the other agents' Boxes, no target network, and uses the actor learning rate.
+Ablations (the paper's Fig. 3): `--beta 0` is "no help" (= maddpg.py), `--no-selectivity` (every gate 1),
+`--no-marl` (drop L_actor_i from eq. 6). Update order per step (Algorithm 1): expected actions of the others, actors
+(eq. 6), critics, expected-action policies (eq. 4, with the updated actor and critic), soft target updates. All agents
+update at once, so every agent's help loss uses the others' mu_j from before this step's eq. 4 update.
+On MATD3 the gate, alpha_i and eq. 4 use Q^1, and mu_i moves on the actors' (delayed) schedule.
+
+MATD3 (Ackermann et al. 2019): maddpg.py with TD3's three changes; `diff maddpg.py matd3.py` is exactly them.
+
+- twin critics Q_i^1, Q_i^2 and the min target y_i = r_i + gamma (1 - terminated_i) min(Q'^1_i, Q'^2_i)(o', a~'),
+- target policy smoothing for every agent j: a~'_j = clip(pi'_j(o'_j) + clip(N(0, policy_noise), -noise_clip,
+  noise_clip), low, high) (noise in units of half the action range),
+- delayed actor and target updates, every policy_frequency critic updates; the actors ascend Q^1.
+`--global-reward` gives MATD3-GR.
+
+MADDPG (Lowe et al. 2017) with local rewards is the base:
+
+Per agent i: a decentralized tanh actor pi_i(o_i) and a centralized critic Q_i(o, a_1..a_n) with target copies.
+    critic (eq. 1-2): (Q_i(o, a) - y_i)^2,  y_i = r_i + gamma (1 - terminated_i) Q'_i(o', pi'_1(o'_1)..pi'_n(o'_n))
+    actor  (eq. 3):   -Q_i(o, a_1..pi_i(o_i)..a_n), the other agents' actions from the replay buffer
+Truncation (time limit) is not termination: the target bootstraps through it. `--global-reward` trains every critic
+on r_g = sum_j r_j (the paper's MADDPG-GR baseline).
+
+The n agents' networks are held as stacked weights (one batched matmul per layer for all agents), and every agent's
+critic input is built for the whole minibatch at once, so a training update has no Python loop over agents.
+All agents share one minibatch per update (as in the original MADDPG code). Each update follows the paper's
+Algorithm 1: actors, then critics, then soft target updates.
+`global_step` counts environment transitions: each vector step adds num_envs of them and makes one update
+(`--num-envs 4` takes 4x fewer updates per transition than `--num-envs 1`).
+"""
+
+import json
+import os
+import random
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+import torch.optim as optim
+import tyro
+from torch.utils.tensorboard import SummaryWriter
+
+import flocking_env
+
+
+@dataclass
+class Args:
+    exp_name: str = os.path.basename(__file__)[: -len(".py")]
+    """the name of this experiment"""
+    seed: int = 1
+    """seed of the experiment"""
+    torch_deterministic: bool = True
+    """if toggled, `torch.backends.cudnn.deterministic=True`"""
+    cuda: bool = True
+    """if toggled, cuda will be enabled when available"""
+    track: bool = False
+    """if toggled, this experiment will be tracked with Weights and Biases (works offline with WANDB_MODE=offline)"""
+    wandb_project_name: str = "mh-marl"
+    """the wandb's project name"""
+    wandb_entity: str | None = None
+    """the entity (team) of wandb's project"""
+    capture_video: bool = False
+    """whether to save a GIF of one evaluation episode at every evaluation (to `videos/{run_name}`)"""
+    save_model: bool = False
+    """whether to save the actors and critics to `runs/{run_name}` at the end of training"""
+    load_model: str | None = None
+    """path of a model saved by `--save-model`: its networks initialise this run"""
+    eval_only: bool = False
+    """with `--load-model`: only evaluate the loaded actors (and render them with `--capture-video`), no training"""
+
+    # Algorithm specific arguments
+    env_id: str = flocking_env.ENV_ID
+    """the environment: flocking_v0, or the module path of a PettingZoo parallel env with Box spaces"""
+    env_kwargs: str = "{}"
+    """a JSON dict of keyword arguments for the environment, e.g. '{"continuous_actions": true}'"""
+    n_agents: int | None = None
+    """number of agents of the flocking env (default 4); other envs take theirs from --env-kwargs"""
+    total_timesteps: int = 300_000
+    """total environment transitions of the experiment (summed over the num_envs environments)"""
+    actor_learning_rate: float = 1e-3
+    """the learning rate of the actors' optimizer"""
+    critic_learning_rate: float = 1e-3
+    """the learning rate of the critics' optimizer"""
+    num_envs: int = 4
+    """the number of parallel environments; each vector step adds num_envs transitions and makes one update"""
+    buffer_size: int = int(1e6)
+    """the replay memory buffer size (transitions)"""
+    gamma: float = 0.95
+    """the discount factor gamma"""
+    tau: float = 0.01
+    """target smoothing coefficient"""
+    batch_size: int = 256
+    """the batch size of samples from the replay memory"""
+    exploration_noise: float = 0.1
+    """the scale of the Gaussian exploration noise (times half the action range)"""
+    learning_starts: int = 5_000
+    """timestep to start learning (uniform random actions before it)"""
+    policy_noise: float = 0.2
+    """the scale of policy noise (target policy smoothing)"""
+    noise_clip: float = 0.5
+    """noise clip parameter of the Target Policy Smoothing Regularization"""
+    policy_frequency: int = 2
+    """the frequency of training the actors and updating the targets (delayed)"""
+    global_reward: bool = False
+    """if toggled, every critic learns from the sum of all agents' rewards (MADDPG-GR)"""
+    eta: float = 0.05
+    """eta of eq. 5: an expected action is imitated when Q_i(expected) + eta > Q_i(own)"""
+    beta: float = 2.0
+    """beta of eq. 7: alpha_i = beta * mean |Q_i|; 0 gives no help (MADDPG)"""
+    no_selectivity: bool = False
+    """ablation: every gate is 1 (full adoption of the expected actions)"""
+    no_marl: bool = False
+    """ablation: drop the MADDPG actor loss from eq. 6 (only help the others)"""
+    eval_frequency: int = 10_000
+    """environment transitions between evaluations"""
+    eval_episodes: int = 32
+    """number of evaluation episodes (run in parallel, without exploration noise)"""
+
+
+def check_args(args):
+    """Exit with a one-line message on a bad argument."""
+    positive = ["batch_size", "buffer_size", "num_envs", "eval_frequency", "eval_episodes", "policy_frequency"]
+    positive += ["actor_learning_rate", "critic_learning_rate"]
+    errors = [
+        f"--{name.replace('_', '-')} must be > 0, got {getattr(args, name)}"
+        for name in positive
+        if not getattr(args, name) > 0
+    ]
+    if not args.eval_only and not args.total_timesteps >= args.num_envs:
+        errors.append(f"--total-timesteps must be >= --num-envs ({args.num_envs}), got {args.total_timesteps}")
+    if args.learning_starts < 0:
+        errors.append(f"--learning-starts must be >= 0, got {args.learning_starts}")
+    if args.batch_size > args.buffer_size:
+        errors.append(f"--batch-size ({args.batch_size}) must not exceed --buffer-size ({args.buffer_size})")
+    if not 0 <= args.gamma <= 1:
+        errors.append(f"--gamma must be in [0, 1], got {args.gamma}")
+    if not 0 < args.tau <= 1:
+        errors.append(f"--tau must be in (0, 1], got {args.tau}")
+    if args.exploration_noise < 0:
+        errors.append(f"--exploration-noise must be >= 0, got {args.exploration_noise}")
+    if args.policy_noise < 0 or args.noise_clip < 0:
+        errors.append(f"--policy-noise and --noise-clip must be >= 0, got {args.policy_noise}, {args.noise_clip}")
+    if args.eta < 0:
+        errors.append(f"--eta must be >= 0, got {args.eta}")
+    if args.beta < 0:
+        errors.append(f"--beta must be >= 0, got {args.beta}")
+    if args.eval_only and args.load_model is None:
+        errors.append("--eval-only needs --load-model PATH")
+    if args.load_model is not None and not os.path.isfile(args.load_model):
+        errors.append(f"--load-model: no such file {args.load_model}")
+    try:
+        env_kwargs = json.loads(args.env_kwargs)
+    except json.JSONDecodeError as err:
+        env_kwargs = None
+        errors.append(f"--env-kwargs is not valid JSON ({err.msg}): {args.env_kwargs}")
+    if env_kwargs is not None and not isinstance(env_kwargs, dict):
+        errors.append(f"--env-kwargs must be a JSON dict, got {args.env_kwargs}")
+    if args.n_agents is not None and args.env_id != flocking_env.ENV_ID:
+        errors.append("--n-agents is for the flocking env; set other envs' agents in --env-kwargs")
+    if errors:
+        sys.exit(f"{args.exp_name}.py: error: {errors[0]}")
+
+
+def make_env(args, num_envs, seed, capture_video=False):
+    env_kwargs = json.loads(args.env_kwargs)
+    if args.n_agents is not None:
+        env_kwargs["n_agents"] = args.n_agents
+    if capture_video:
+        env_kwargs["render_mode"] = "rgb_array"
+    try:
+        envs = flocking_env.make_vec_env(args.env_id, num_envs, seed, env_kwargs)
+    except (ValueError, TypeError) as err:
+        sys.exit(f"{args.exp_name}.py: error: {err}")
+    if envs.n_agents < 2:
+        sys.exit(f"{args.exp_name}.py: error: mutual help needs at least 2 agents, {args.env_id} has {envs.n_agents}")
+    return envs
+
+
+class StackedLinear(nn.Module):
+    """n independent linear layers applied in one batched matmul: (n, batch, in) -> (n, batch, out)."""
+
+    def __init__(self, n, in_features, out_features):
+        super().__init__()
+        bound = 1 / np.sqrt(in_features)  # nn.Linear's default initialisation, per agent
+        self.weight = nn.Parameter(torch.empty(n, in_features, out_features).uniform_(-bound, bound))
+        self.bias = nn.Parameter(torch.empty(n, 1, out_features).uniform_(-bound, bound))
+
+    def forward(self, x):
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class QNetwork(nn.Module):
+    """The n centralized critics: each agent's joint (observation, action) input (n, B, in) -> Q values (n, B)."""
+
+    def __init__(self, envs):
+        super().__init__()
+        n = envs.n_agents
+        self.fc1 = StackedLinear(n, n * (envs.obs_dim + envs.act_dim), 64)
+        self.fc2 = StackedLinear(n, 64, 64)
+        self.fc3 = StackedLinear(n, 64, 1)
+
+    def forward(self, x, a):
+        x = torch.cat([x, a], -1)
+        x = F.relu(self.fc1(x))
+        x = F.relu(self.fc2(x))
+        return self.fc3(x).squeeze(-1)
+
+
+class Actor(nn.Module):
+    """The n decentralized actors: observations (n, B, obs_dim) -> actions (n, B, act_dim) within each Box."""
+
+    def __init__(self, envs):
+        super().__init__()
+        n = envs.n_agents
+        self.fc1 = StackedLinear(n, envs.obs_dim, 64)
+        self.fc2 = StackedLinear(n, 64, 64)
+        self.fc_mu = StackedLinear(n, 64, envs.act_dim)
+        low, high = torch.as_tensor(envs.action_low), torch.as_tensor(envs.action_high)  # (n, act_dim)
+        self.register_buffer("action_scale", ((high - low) / 2.0)[:, None, :])
+        self.register_buffer("action_bias", ((high + low) / 2.0)[:, None, :])
+
+    def forward(self, x):
+        x = F.relu(self.fc1(x))
+        x = F.relu(self.fc2(x))
+        x = torch.tanh(self.fc_mu(x))
+        return x * self.action_scale + self.action_bias
+
+
+class ExpectedActor(nn.Module):
+    """The n expected-action policies: joint observations (n, B, n * obs_dim) -> mu_i(o), the actions agent i expects
+    of every other agent in index order (n, B, n - 1, act_dim), each within that agent's Box."""
+
+    def __init__(self, envs):
+        super().__init__()
+        n = envs.n_agents
+        self.fc1 = StackedLinear(n, n * envs.obs_dim, 64)
+        self.fc2 = StackedLinear(n, 64, 64)
+        self.fc_mu = StackedLinear(n, 64, (n - 1) * envs.act_dim)
+        low, high = torch.as_tensor(envs.action_low), torch.as_tensor(envs.action_high)  # (n, act_dim)
+        others = others_index(n)[1].reshape(n, n - 1)
+        self.register_buffer("action_scale", ((high - low) / 2.0)[others][:, None])  # (n, 1, n - 1, act_dim)
+        self.register_buffer("action_bias", ((high + low) / 2.0)[others][:, None])
+
+    def forward(self, x):
+        x = F.relu(self.fc1(x))
+        x = F.relu(self.fc2(x))
+        x = torch.tanh(self.fc_mu(x)).unflatten(-1, self.action_scale.shape[-2:])
+        return x * self.action_scale + self.action_bias
+
+
+def others_index(n, device=None):
+    """Flat indices of the ordered pairs (i, j != i), j in index order: (i_index, j_index), each (n * (n - 1),)."""
+    pairs = torch.tensor([(i, j) for i in range(n) for j in range(n) if j != i], device=device)
+    return pairs[:, 0], pairs[:, 1]
+
+
+def joint(x):
+    """Every critic's joint input from per-agent tensors: (n, B, d) -> (n, B, n * d), the same for all critics."""
+    n, batch, _ = x.shape
+    return x.transpose(0, 1).reshape(batch, -1).expand(n, -1, -1)
+
+
+def joint_with_own(x, own):
+    """Like joint(x), with slot i of critic i's input taken from own[i]: (n, B, d), (n, B, d) -> (n, B, n * d)."""
+    n, batch, _ = x.shape
+    own_slot = torch.eye(n, dtype=torch.bool, device=x.device)[:, :, None, None]  # (critic, slot, 1, 1)
+    return torch.where(own_slot, own[None], x[None]).transpose(1, 2).reshape(n, batch, -1)
+
+
+def expected_of(expected):
+    """mu_j(o, i) for every agent i: (n_j, B, n - 1, act_dim) -> (n_i, n - 1, B, act_dim), j != i in index order."""
+    n, batch, _, act_dim = expected.shape
+    i_index, j_index = others_index(n, expected.device)
+    full = expected.new_zeros(n, n, batch, act_dim)  # full[j, i] = mu_j(o, i)
+    full[i_index, j_index] = expected.transpose(1, 2).reshape(n * (n - 1), batch, act_dim)
+    return full.transpose(0, 1)[i_index, j_index].reshape(n, n - 1, batch, act_dim)
+
+
+def joint_with_expected(pi, expected):
+    """Critic i's joint action, slot i = pi[i] and the others = mu_i(o): (n, B, d), (n, B, n - 1, d) -> (n, B, n * d)."""
+    n, batch, act_dim = pi.shape
+    slots = torch.cat([expected, pi[:, :, None]], 2)  # (n, B, n, act_dim): mu_i's n - 1 slots, then pi_i
+    order = torch.tensor([[s - (s > i) if s != i else n - 1 for s in range(n)] for i in range(n)], device=pi.device)
+    return torch.take_along_dim(slots, order[:, None, :, None], 2).reshape(n, batch, -1)
+
+
+def help_loss(pi, expected_for_me, q_own, q_expected, eta, selective=True):
+    """Eq. 5 per agent: pi (n, B, d), expected_for_me = mu_j(o, i) (n, n - 1, B, d), q_own (n, B), q_expected (n, n - 1, B).
+
+    Returns the loss (n,), the gates (n, n - 1, B) and the distances ||pi_i(o_i) - mu_j(o, i)|| (n, n - 1, B).
+    """
+    gate = (q_expected + eta - q_own[:, None] > 0).float() if selective else torch.ones_like(q_expected)
+    distance = torch.linalg.vector_norm(pi[:, None] - expected_for_me.detach(), dim=-1)
+    return (distance * gate.detach()).mean(dim=(1, 2)), gate, distance
+
+
+class ReplayBuffer:
+    """Transitions of all agents, stored as tensors of shape (buffer_size, n_agents, ...); samples are agent-major."""
+
+    def __init__(self, buffer_size, envs, device, seed):
+        n, self.size, self.pos, self.buffer_size = envs.n_agents, 0, 0, buffer_size
+        self.observations = torch.zeros((buffer_size, n, envs.obs_dim), device=device)
+        self.next_observations = torch.zeros((buffer_size, n, envs.obs_dim), device=device)
+        self.actions = torch.zeros((buffer_size, n, envs.act_dim), device=device)
+        self.rewards = torch.zeros((buffer_size, n), device=device)
+        self.terminations = torch.zeros((buffer_size, n), device=device)
+        self.rng = np.random.default_rng(seed)
+        self.device = device
+
+    def add(self, obs, next_obs, actions, rewards, terminations):
+        idx = (self.pos + np.arange(len(obs))) % self.buffer_size
+        for storage, value in zip(
+            (self.observations, self.next_observations, self.actions, self.rewards, self.terminations),
+            (obs, next_obs, actions, rewards, terminations),
+        ):
+            storage[idx] = torch.as_tensor(value, dtype=torch.float32, device=self.device)
+        self.pos = (self.pos + len(obs)) % self.buffer_size
+        self.size = min(self.size + len(obs), self.buffer_size)
+
+    def sample(self, batch_size):
+        """A dict of agent-major tensors: observations (n, B, obs_dim), actions (n, B, act_dim), rewards (n, B), ..."""
+        idx = torch.as_tensor(self.rng.integers(0, self.size, size=batch_size), device=self.device)
+        return {
+            "observations": self.observations[idx].transpose(0, 1),
+            "next_observations": self.next_observations[idx].transpose(0, 1),
+            "actions": self.actions[idx].transpose(0, 1),
+            "rewards": self.rewards[idx].T,
+            "terminations": self.terminations[idx].T,
+        }
+
+
+def update(
+    data,
+    actor,
+    qf1,
+    qf2,
+    expected_actor,
+    target_actor,
+    qf1_target,
+    qf2_target,
+    actor_optimizer,
+    q_optimizer,
+    expected_optimizer,
+    args,
+    update_actor,
+):
+    """One training update of all agents on a minibatch, in the order of Algorithm 1; returns per-agent logs.
+    The actors, the expected-action policies and the targets move only when update_actor (every policy_frequency updates)."""
+    n_agents = data["rewards"].shape[0]
+    rewards = data["rewards"].sum(0, keepdim=True).expand(n_agents, -1) if args.global_reward else data["rewards"]
+    logs = {}
+
+    if update_actor:
+        # expected actions for every agent i from every mu_j, j != i
+        with torch.no_grad():
+            expected_for_me = expected_of(
+                expected_actor(joint(data["observations"]))
+            )  # (n_agents, n_agents - 1, batch, act_dim)
+            batch = data["actions"].shape[1]
+            others_actions = data["actions"].repeat(1, n_agents - 1, 1)  # (n_agents, (n_agents - 1) * batch, act_dim)
+            q_expected = qf1(
+                joint(data["observations"]).repeat(1, n_agents - 1, 1),
+                joint_with_own(others_actions, expected_for_me.flatten(1, 2)),
+            ).unflatten(1, (n_agents - 1, batch))  # (n_agents, n_agents - 1, batch): Q_i(o, a_i = mu_j(o, i))
+
+        # actors (eq. 6): the MADDPG loss (eq. 3) plus alpha_i (eq. 7) times the help loss (eq. 5)
+        pi = actor(data["observations"])  # (n_agents, batch, act_dim)
+        q_own = qf1(joint(data["observations"]), joint_with_own(data["actions"], pi))  # (n_agents, batch)
+        actor_loss = -q_own.mean(1)  # (n_agents,)
+        mh_help_loss, gate, distance = help_loss(
+            pi, expected_for_me, q_own.detach(), q_expected, args.eta, not args.no_selectivity
+        )
+        alpha = args.beta * q_own.detach().abs().mean(1)  # (n_agents,)
+        mh_actor_loss = alpha * mh_help_loss + (0 if args.no_marl else actor_loss)
+        actor_optimizer.zero_grad()
+        mh_actor_loss.sum().backward()
+        actor_optimizer.step()
+        logs["losses/actor_loss"] = actor_loss.detach()
+
+    # critics (eq. 1-2), with the min of the twin targets on smoothed target actions
+    with torch.no_grad():
+        clipped_noise = (torch.randn_like(data["actions"]) * args.policy_noise).clamp(-args.noise_clip, args.noise_clip)
+        next_actions = target_actor(data["next_observations"]) + clipped_noise * target_actor.action_scale
+        next_actions = next_actions.clamp(
+            target_actor.action_bias - target_actor.action_scale, target_actor.action_bias + target_actor.action_scale
+        )
+        qf1_next_target = qf1_target(joint(data["next_observations"]), joint(next_actions))
+        qf2_next_target = qf2_target(joint(data["next_observations"]), joint(next_actions))
+        min_qf_next_target = torch.min(qf1_next_target, qf2_next_target)
+        next_q_value = rewards + args.gamma * (1 - data["terminations"]) * min_qf_next_target  # (n_agents, batch)
+    qf1_a_values = qf1(joint(data["observations"]), joint(data["actions"]))
+    qf2_a_values = qf2(joint(data["observations"]), joint(data["actions"]))
+    qf1_loss = F.mse_loss(qf1_a_values, next_q_value, reduction="none").mean(1)  # (n_agents,)
+    qf2_loss = F.mse_loss(qf2_a_values, next_q_value, reduction="none").mean(1)
+    qf_loss = qf1_loss + qf2_loss
+    q_optimizer.zero_grad()
+    qf_loss.sum().backward()
+    q_optimizer.step()
+
+    if update_actor:
+        # expected-action policies (eq. 4): only mu_i moves, with the updated pi_i and Q_i held fixed
+        with torch.no_grad():
+            pi = actor(data["observations"])
+        expected_loss = -qf1(
+            joint(data["observations"]), joint_with_expected(pi, expected_actor(joint(data["observations"])))
+        ).mean(1)
+        expected_optimizer.zero_grad()
+        expected_loss.sum().backward()
+        expected_optimizer.step()
+        logs["mh/actor_loss"] = mh_actor_loss.detach()
+        logs["mh/alpha"] = alpha
+        logs["mh/help_loss"] = mh_help_loss.detach()
+        logs["mh/gate_open_fraction"] = gate.mean(dim=(1, 2))
+        logs["mh/expected_loss"] = expected_loss.detach()
+        logs["mh/expected_distance"] = distance.detach().mean(dim=(1, 2))
+
+        # update the target networks
+        with torch.no_grad():
+            for param, target_param in zip(actor.parameters(), target_actor.parameters()):
+                target_param.lerp_(param, args.tau)
+            for param, target_param in zip(qf1.parameters(), qf1_target.parameters()):
+                target_param.lerp_(param, args.tau)
+            for param, target_param in zip(qf2.parameters(), qf2_target.parameters()):
+                target_param.lerp_(param, args.tau)
+    return logs | {
+        "losses/qf_values": qf1_a_values.detach().mean(1),
+        "losses/qf2_values": qf2_a_values.detach().mean(1),
+        "losses/qf_loss": qf_loss.detach() / 2.0,
+        "losses/qf1_loss": qf1_loss.detach(),
+        "losses/qf2_loss": qf2_loss.detach(),
+    }
+
+
+def evaluate(actor, envs, device, seed, capture_video=False):
+    """One episode in each of the envs' copies without exploration noise.
+
+    Returns the mean over episodes of the mean over agents of each agent's episode return, the success rate
+    (nan for envs without one) and, with capture_video, the frames of the first copy's episode.
+    """
+    obs = envs.reset(seed=seed)
+    returns, successes = np.zeros(envs.num_envs), np.zeros(envs.num_envs)
+    finished = np.zeros(envs.num_envs, dtype=bool)
+    frames = [envs.render(0)] if capture_video else []
+    while not finished.all():
+        with torch.no_grad():
+            actions = actor(torch.as_tensor(obs, device=device).transpose(0, 1)).transpose(0, 1).cpu().numpy()
+        obs, _, _, _, infos = envs.step(actions)
+        episode = infos["episode"]
+        new = episode["done"] & ~finished
+        returns[new] = episode["return"][new].mean(axis=-1)
+        successes[new] = episode["success"][new]
+        if capture_video and not finished[0]:
+            frames.append(envs.render(0))
+        finished |= episode["done"]
+    return returns.mean(), successes.mean(), frames
+
+
+if __name__ == "__main__":
+    args = tyro.cli(Args)
+    check_args(args)
+    run_name = f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
+
+    # TRY NOT TO MODIFY: seeding
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+
+    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
+
+    # env setup
+    envs = make_env(args, args.num_envs, args.seed)
+    eval_envs = make_env(args, args.eval_episodes, args.seed + 100_000, args.capture_video)
+    n_agents = envs.n_agents
+
+    actor = Actor(envs).to(device)
+    qf1 = QNetwork(envs).to(device)
+    qf2 = QNetwork(envs).to(device)
+    expected_actor = ExpectedActor(envs).to(device)
+    if args.load_model is not None:
+        checkpoint = torch.load(args.load_model, map_location=device)
+        try:
+            actor.load_state_dict(checkpoint["actor"])
+            qf1.load_state_dict(checkpoint["qf1"])
+            qf2.load_state_dict(checkpoint["qf2"])
+            expected_actor.load_state_dict(checkpoint["expected_actor"])
+        except (KeyError, RuntimeError):
+            sys.exit(f"{args.exp_name}.py: error: {args.load_model} was not saved by {args.exp_name}.py for this environment")
+    target_actor = Actor(envs).to(device)
+    qf1_target = QNetwork(envs).to(device)
+    qf2_target = QNetwork(envs).to(device)
+    target_actor.load_state_dict(actor.state_dict())
+    qf1_target.load_state_dict(qf1.state_dict())
+    qf2_target.load_state_dict(qf2.state_dict())
+    q_optimizer = optim.Adam(list(qf1.parameters()) + list(qf2.parameters()), lr=args.critic_learning_rate, fused=True)
+    actor_optimizer = optim.Adam(actor.parameters(), lr=args.actor_learning_rate, fused=True)
+    expected_optimizer = optim.Adam(expected_actor.parameters(), lr=args.actor_learning_rate, fused=True)
+
+    if args.eval_only:
+        eval_return, eval_success, frames = evaluate(actor, eval_envs, device, args.seed + 100_000, args.capture_video)
+        print(f"eval_only: {args.eval_episodes} episodes, eval_return={eval_return:.2f}, eval_success_rate={eval_success:.2f}")
+        if args.capture_video:
+            os.makedirs(f"videos/{run_name}", exist_ok=True)
+            flocking_env.save_video(frames, f"videos/{run_name}/eval.gif")
+        sys.exit(0)
+
+    if args.track:
+        import wandb
+
+        wandb.init(
+            project=args.wandb_project_name,
+            entity=args.wandb_entity,
+            sync_tensorboard=True,
+            config=vars(args),
+            name=run_name,
+            save_code=True,
+        )
+    writer = SummaryWriter(f"runs/{run_name}")
+    writer.add_text(
+        "hyperparameters",
+        "|param|value|\n|-|-|\n%s" % ("\n".join([f"|{key}|{value}|" for key, value in vars(args).items()])),
+    )
+
+    rb = ReplayBuffer(args.buffer_size, envs, device, args.seed)
+    action_low, action_high = envs.action_low, envs.action_high  # (n_agents, act_dim)
+    start_time = time.time()
+
+    # TRY NOT TO MODIFY: start the game
+    obs = envs.reset(seed=args.seed)
+    for iteration in range(1, args.total_timesteps // args.num_envs + 1):
+        global_step = iteration * args.num_envs  # environment transitions so far, this step's included
+        # ALGO LOGIC: put action logic here
+        if global_step <= args.learning_starts:
+            actions = np.random.uniform(action_low, action_high, (args.num_envs,) + action_low.shape)
+        else:
+            with torch.no_grad():
+                actions = actor(torch.as_tensor(obs, device=device).transpose(0, 1))
+                actions += torch.normal(0, actor.action_scale.expand_as(actions) * args.exploration_noise)
+                actions = actions.transpose(0, 1).cpu().numpy().clip(action_low, action_high)
+
+        # TRY NOT TO MODIFY: execute the game and log data.
+        next_obs, rewards, terminations, truncations, infos = envs.step(actions)
+
+        # TRY NOT TO MODIFY: record rewards for plotting purposes
+        episode = infos["episode"]
+        for env_idx in np.flatnonzero(episode["done"]):
+            writer.add_scalar("charts/episodic_return", episode["return"][env_idx].mean(), global_step)
+            writer.add_scalar("charts/episodic_length", episode["length"][env_idx], global_step)
+            if envs.is_flocking:
+                writer.add_scalar("charts/success_rate", episode["success"][env_idx], global_step)
+
+        # TRY NOT TO MODIFY: save data to reply buffer; the final observation of a finished episode is its next_obs
+        rb.add(obs, infos["final_obs"], actions, rewards, terminations)
+
+        # TRY NOT TO MODIFY: CRUCIAL step easy to overlook
+        obs = next_obs
+
+        # ALGO LOGIC: training.
+        if global_step > args.learning_starts:
+            data = rb.sample(args.batch_size)
+            update_actor = iteration % args.policy_frequency == 0
+            logs = update(
+                data,
+                actor,
+                qf1,
+                qf2,
+                expected_actor,
+                target_actor,
+                qf1_target,
+                qf2_target,
+                actor_optimizer,
+                q_optimizer,
+                expected_optimizer,
+                args,
+                update_actor,
+            )
+            if iteration % 100 == 0:
+                for tag, value in logs.items():
+                    writer.add_scalar(tag, value.mean().item(), global_step)
+                writer.add_scalar("charts/SPS", int(global_step / (time.time() - start_time)), global_step)
+
+        if global_step // args.eval_frequency > (global_step - args.num_envs) // args.eval_frequency:
+            eval_return, eval_success, frames = evaluate(actor, eval_envs, device, args.seed + 100_000, args.capture_video)
+            writer.add_scalar("eval/episodic_return", eval_return, global_step)
+            if envs.is_flocking:
+                writer.add_scalar("eval/success_rate", eval_success, global_step)
+            sps = int(global_step / (time.time() - start_time))
+            print(f"global_step={global_step}, SPS={sps}, eval_return={eval_return:.2f}, eval_success_rate={eval_success:.2f}")
+            if args.capture_video:
+                os.makedirs(f"videos/{run_name}", exist_ok=True)
+                flocking_env.save_video(frames, f"videos/{run_name}/eval_{global_step}.gif")
+
+    if args.save_model:
+        model_path = f"runs/{run_name}/{args.exp_name}.cleanrl_model"
+        torch.save(
+            {
+                "actor": actor.state_dict(),
+                "qf1": qf1.state_dict(),
+                "qf2": qf2.state_dict(),
+                "expected_actor": expected_actor.state_dict(),
+                "args": vars(args),
+            },
+            model_path,
+        )
+        print(f"model saved to {model_path}")
+
+    writer.close()
