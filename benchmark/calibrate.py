@@ -1,11 +1,12 @@
 """Calibration of the flocking environment: success, return, collisions and flock breaks of hand-made policies.
 
-    python benchmark/calibrate.py --episodes 1000 --n-agents 4
+    python benchmark/calibrate.py --episodes 1000 --n-agents 4 [--env-kwargs '{"accel_noise": 0.0}']
 
 Prints a markdown table (the one in docs/flocking_env.md). Each policy acts on each agent's own observation.
 """
 
 import argparse
+import json
 import os
 import sys
 
@@ -51,15 +52,17 @@ def main():
     parser.add_argument("--episodes", type=int, default=1000)
     parser.add_argument("--n-agents", type=int, default=4)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--env-kwargs", default="{}", help="JSON dict of environment constants to override")
     args = parser.parse_args()
-    print(f"n_agents = {args.n_agents}, {args.episodes} episodes per policy, seed {args.seed}\n")
+    env_kwargs = json.loads(args.env_kwargs)
+    print(f"n_agents = {args.n_agents}, {args.episodes} episodes per policy, seed {args.seed}, env_kwargs {env_kwargs}\n")
     print(
         "| policy | success rate | mean return (per agent) | collisions / episode | episodes with a collision "
         "| episodes with a flock break | timeouts without collision or break | mean length |"
     )
     print("|---|---|---|---|---|---|---|---|")
     for name, policy in POLICIES.items():
-        s = evaluate(policy, args.episodes, args.n_agents, args.seed)
+        s = evaluate(policy, args.episodes, args.n_agents, args.seed, **env_kwargs)
         ci = 1.96 * np.sqrt(s["success"].mean() * (1 - s["success"].mean()) / len(s["success"]))
         print(
             f"| {name} | {100 * s['success'].mean():.1f}% +- {100 * ci:.1f} | {s['return'].mean():.2f} "

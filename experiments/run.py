@@ -45,9 +45,10 @@ def main():
     parser.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3])
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", default="results")
+    parser.add_argument("--threads", type=int, default=None, help="torch threads per run (default: cores / workers)")
     args = parser.parse_args(argv)
     os.makedirs(os.path.join(args.out, "logs"), exist_ok=True)
-    threads = max(1, (os.cpu_count() or 1) // args.workers)
+    threads = args.threads or max(1, (os.cpu_count() or 1) // args.workers)
     jobs = [(s, seed) for seed in args.seeds for s in args.scripts]
     with ThreadPoolExecutor(args.workers) as pool:
         codes = list(pool.map(lambda job: launch(job[0], job[1], args.out, extra, threads), jobs))
