@@ -4,32 +4,11 @@ with termination vs truncation, the actor loss (eq. 3) and the global reward."""
 import copy
 from types import SimpleNamespace
 
-import numpy as np
 import torch
 import torch.nn.functional as F
+from helpers import batch, fake_envs
 
 import maddpg
-
-
-def fake_envs(n=3, obs_dim=5, act_dim=2):
-    return SimpleNamespace(
-        n_agents=n,
-        obs_dim=obs_dim,
-        act_dim=act_dim,
-        action_low=-np.ones((n, act_dim), np.float32),
-        action_high=np.ones((n, act_dim), np.float32),
-    )
-
-
-def batch(n=3, b=7, obs_dim=5, act_dim=2, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    return {
-        "observations": torch.randn(n, b, obs_dim, generator=g),
-        "next_observations": torch.randn(n, b, obs_dim, generator=g),
-        "actions": torch.rand(n, b, act_dim, generator=g) * 2 - 1,
-        "rewards": torch.randn(n, b, generator=g),
-        "terminations": torch.tensor([[1.0, 0, 0, 1, 0, 0, 0]] * n),
-    }
 
 
 def networks(envs, seed=0):

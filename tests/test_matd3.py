@@ -4,34 +4,13 @@ the delayed actor (and expected-action policy) updates, and MH-MATD3 with beta =
 import copy
 from types import SimpleNamespace
 
-import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
+from helpers import batch, fake_envs
 
 import matd3
 import mh_matd3
-
-
-def fake_envs(n=3, obs_dim=5, act_dim=2):
-    return SimpleNamespace(
-        n_agents=n,
-        obs_dim=obs_dim,
-        act_dim=act_dim,
-        action_low=-np.ones((n, act_dim), np.float32),
-        action_high=np.ones((n, act_dim), np.float32),
-    )
-
-
-def batch(n=3, b=7, obs_dim=5, act_dim=2, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    return {
-        "observations": torch.randn(n, b, obs_dim, generator=g),
-        "next_observations": torch.randn(n, b, obs_dim, generator=g),
-        "actions": torch.rand(n, b, act_dim, generator=g) * 2 - 1,
-        "rewards": torch.randn(n, b, generator=g),
-        "terminations": (torch.arange(b) % 3 == 0).float().expand(n, b),  # terminated: y = r; else bootstrap
-    }
 
 
 def td3_args(**overrides):

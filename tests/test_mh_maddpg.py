@@ -4,33 +4,12 @@ expected-action loss (eq. 4), alpha (eq. 7), the ablations, and beta = 0 == MADD
 import copy
 from types import SimpleNamespace
 
-import numpy as np
 import pytest
 import torch
+from helpers import batch, fake_envs
 
 import maddpg
 import mh_maddpg
-
-
-def fake_envs(n=3, obs_dim=5, act_dim=2):
-    return SimpleNamespace(
-        n_agents=n,
-        obs_dim=obs_dim,
-        act_dim=act_dim,
-        action_low=-np.ones((n, act_dim), np.float32),
-        action_high=np.ones((n, act_dim), np.float32),
-    )
-
-
-def batch(n=3, b=7, obs_dim=5, act_dim=2, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    return {
-        "observations": torch.randn(n, b, obs_dim, generator=g),
-        "next_observations": torch.randn(n, b, obs_dim, generator=g),
-        "actions": torch.rand(n, b, act_dim, generator=g) * 2 - 1,
-        "rewards": torch.randn(n, b, generator=g),
-        "terminations": torch.zeros(n, b),
-    }
 
 
 def mh_args(**overrides):
