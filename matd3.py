@@ -352,7 +352,6 @@ if __name__ == "__main__":
     # env setup
     envs = make_env(args, args.num_envs, args.seed)
     eval_envs = make_env(args, args.eval_episodes, args.seed + 100_000, args.capture_video)
-    n_agents = envs.n_agents
 
     actor = Actor(envs).to(device)
     qf1 = QNetwork(envs).to(device)
@@ -427,7 +426,7 @@ if __name__ == "__main__":
             if envs.is_flocking:
                 writer.add_scalar("charts/success_rate", episode["success"][env_idx], global_step)
 
-        # TRY NOT TO MODIFY: save data to reply buffer; the final observation of a finished episode is its next_obs
+        # TRY NOT TO MODIFY: save data to replay buffer; the final observation of a finished episode is its next_obs
         rb.add(obs, infos["final_obs"], actions, rewards, terminations)
 
         # TRY NOT TO MODIFY: CRUCIAL step easy to overlook

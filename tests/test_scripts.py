@@ -70,6 +70,12 @@ def test_smoke_mpe2(script, tmp_path):
     assert len(eval_lines(result.stdout)) == 2 and eval_lines(result.stdout)[-1][2] == "nan"
 
 
+def test_wandb_tracking_offline(tmp_path):
+    result = run("maddpg.py", *TINY, "--track", cwd=tmp_path)  # run() sets WANDB_MODE=offline
+    assert result.returncode == 0, result.stderr
+    assert list((tmp_path / "wandb").glob("offline-run-*"))
+
+
 @pytest.mark.parametrize("script", SCRIPTS)
 def test_same_seed_same_run(script, tmp_path):
     outputs = []
