@@ -623,7 +623,7 @@ def random_policy(obs, n_agents, config=None, rng=None):
 
 
 def save_video(frames, path, fps=10):
-    """Write a list of RGB frames to path (.gif with Pillow, .mp4 with imageio-ffmpeg)."""
+    """Write a list of RGB frames to path: .gif (Pillow) or .mp4 (imageio-ffmpeg)."""
     import imageio.v2 as imageio
 
     if str(path).endswith(".gif"):

@@ -62,6 +62,9 @@ def main():
     parser.add_argument("--out", default="curves.png")
     parser.add_argument("--title", default="")
     parser.add_argument("--last", type=int, default=5, help="evaluations averaged for the final performance")
+    parser.add_argument(
+        "--reference", nargs="*", default=[], help="LABEL=SUCCESS_RATE dashed lines, e.g. 'potential field=0.795'"
+    )
     args = parser.parse_args()
     runs = load(args.folders)
     if not runs:
@@ -85,6 +88,9 @@ def main():
             cells.append(f"{fmt.format(final[col].mean())} +- {fmt.format(final[col].std())}")
             cells.append(f"{fmt.format(trim_mean(final[col]))} [{fmt.format(iqm_low)}, {fmt.format(iqm_high)}]")
         print(f"| {name} | {len(seeds)} | " + " | ".join(cells) + " |")
+    for reference in args.reference:
+        label, _, value = reference.rpartition("=")
+        ax_s.axhline(float(value), color="grey", linestyle="--", linewidth=1, label=label)
     fifth_root_scale(ax_s)
     ax_s.set_ylim(0, 1)
     ax_r.set_yscale("symlog")

@@ -327,9 +327,12 @@ def test_render_rgb_array_and_save_gif(tmp_path):
     assert frame.shape == (400, 400, 3) and frame.dtype == np.uint8
     assert (np.all(frame == (200, 240, 200), axis=-1)).sum() > 100  # the target disc
     assert (np.all(frame == (30, 80, 200), axis=-1)).sum() > 20  # the agents
-    path = tmp_path / "episode.gif"
-    flocking_env.save_video(frames, str(path))
-    assert path.stat().st_size > 0
+    for name in ("episode.gif", "episode.mp4"):
+        flocking_env.save_video(frames, str(tmp_path / name))
+        assert (tmp_path / name).stat().st_size > 1000
+    import imageio.v2 as imageio
+
+    assert len(imageio.mimread(tmp_path / "episode.gif")) == 4
     with pytest.raises(ValueError, match="render_mode"):
         flocking_env.parallel_env().render()
 
