@@ -590,13 +590,13 @@ def split_observation(obs, n_agents, sensing=False):
     }
 
 
-def greedy_policy(obs, n_agents, config=None):
+def greedy_policy(obs, n_agents, config=None, rng=None):
     """Full thrust straight at the target centre, ignoring everyone else. obs (..., obs_dim) -> actions (..., 2)."""
     target = split_observation(obs, n_agents)["target"]
     return target / np.maximum(np.linalg.norm(target, axis=-1, keepdims=True), 1e-8)
 
 
-def potential_field_policy(obs, n_agents, config=None, attraction=1.0, repulsion=0.04, cohesion=0.6, damping=0.5):
+def potential_field_policy(obs, n_agents, config=None, rng=None, attraction=1.0, repulsion=0.04, cohesion=0.6, damping=0.5):
     """Artificial potential field: attraction to the target, repulsion from agents closer than 2.5 radii of contact,
     cohesion toward neighbours drifting out of the flock radius, and velocity damping. obs (..., obs_dim) -> (..., 2).
     """
@@ -620,6 +620,28 @@ def random_policy(obs, n_agents, config=None, rng=None):
     """Uniform random actions in [-1, 1]^2."""
     rng = np.random.default_rng() if rng is None else rng
     return rng.uniform(-1.0, 1.0, size=obs.shape[:-1] + (2,))
+
+
+def evaluate_policy(policy, episodes, seed=0, **env_kwargs):
+    """One episode in each of `episodes` parallel environments (so short episodes are not over-counted).
+
+    policy(obs (E, n, obs_dim), n_agents, config, rng) -> actions (E, n, 2). Returns per-episode arrays: return (mean
+    over agents), length, success, collisions, flock_broken, and timeout_clean (truncated without contact or break).
+    """
+    env_ = make_vec_env(ENV_ID, episodes, seed, env_kwargs)
+    config, rng = env_.core.config, np.random.default_rng(seed)
+    obs, finished = env_.reset(), np.zeros(episodes, dtype=bool)
+    stats = {key: np.zeros(episodes) for key in ("return", "length", "success", "collisions", "flock_broken", "timeout_clean")}
+    while not finished.all():
+        obs, _, _, truncations, infos = env_.step(policy(obs, config.n_agents, config, rng))
+        episode = infos["episode"]
+        new = episode["done"] & ~finished
+        stats["return"][new] = episode["return"][new].mean(axis=-1)
+        for key in ("length", "success", "collisions", "flock_broken"):
+            stats[key][new] = episode[key][new]
+        stats["timeout_clean"][new] = truncations[new, 0] & (episode["collisions"][new] == 0) & ~episode["flock_broken"][new]
+        finished |= episode["done"]
+    return stats
 
 
 def save_video(frames, path, fps=10):
@@ -650,8 +672,7 @@ def main():
     rng, frames, total = np.random.default_rng(args.seed), [env_.render()], 0.0
     while env_.agents:
         batch = np.stack([obs[a] for a in env_.agents])
-        kwargs = {"rng": rng} if args.policy == "random" else {}
-        actions = POLICIES[args.policy](batch, args.n_agents, env_.config, **kwargs)
+        actions = POLICIES[args.policy](batch, args.n_agents, env_.config, rng)
         obs, rewards, terminations, _, infos = env_.step({a: actions[i] for i, a in enumerate(env_.agents)})
         total += np.mean(list(rewards.values()))
         frames.append(env_.render())

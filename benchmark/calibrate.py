@@ -2,7 +2,8 @@
 
     python benchmark/calibrate.py --episodes 1000 --n-agents 4 [--env-kwargs '{"accel_noise": 0.0}']
 
-Prints a markdown table (the one in docs/flocking_env.md). Each policy acts on each agent's own observation.
+Prints a markdown table (the one in docs/flocking_env.md). Each policy acts on each agent's own observation; every
+episode runs in its own environment (flocking_env.evaluate_policy), so short episodes are not over-counted.
 """
 
 import argparse
@@ -14,31 +15,6 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import flocking_env  # noqa: E402
-
-
-def evaluate(policy, episodes, n_agents=4, seed=0, num_envs=250, **env_kwargs):
-    """Run `episodes` episodes (num_envs at a time) and return a dict of per-episode arrays."""
-    env = flocking_env.make_vec_env(flocking_env.ENV_ID, num_envs, seed, dict(n_agents=n_agents, **env_kwargs))
-    config = env.core.config
-    rng = np.random.default_rng(seed)
-    obs = env.reset()
-    stats = {"return": [], "length": [], "success": [], "collisions": [], "flock_broken": [], "timeout_clean": []}
-    while len(stats["success"]) < episodes:
-        if policy is flocking_env.random_policy:
-            actions = policy(obs, n_agents, config, rng=rng)
-        else:
-            actions = policy(obs, n_agents, config)
-        obs, _, _, truncations, infos = env.step(actions)
-        ep = infos["episode"]
-        for e in np.flatnonzero(ep["done"]):
-            stats["return"].append(ep["return"][e].mean())
-            stats["length"].append(ep["length"][e])
-            stats["success"].append(ep["success"][e])
-            stats["collisions"].append(ep["collisions"][e])
-            stats["flock_broken"].append(ep["flock_broken"][e])
-            stats["timeout_clean"].append(truncations[e, 0] and ep["collisions"][e] == 0 and not ep["flock_broken"][e])
-    return {k: np.asarray(v[:episodes], dtype=np.float64) for k, v in stats.items()}
-
 
 POLICIES = {
     "random": flocking_env.random_policy,
@@ -62,7 +38,7 @@ def main():
     )
     print("|---|---|---|---|---|---|---|---|")
     for name, policy in POLICIES.items():
-        s = evaluate(policy, args.episodes, args.n_agents, args.seed, **env_kwargs)
+        s = flocking_env.evaluate_policy(policy, args.episodes, args.seed, n_agents=args.n_agents, **env_kwargs)
         ci = 1.96 * np.sqrt(s["success"].mean() * (1 - s["success"].mean()) / len(s["success"]))
         print(
             f"| {name} | {100 * s['success'].mean():.1f}% +- {100 * ci:.1f} | {s['return'].mean():.2f} "

@@ -63,7 +63,7 @@ def main():
     parser.add_argument("--title", default="")
     parser.add_argument("--last", type=int, default=5, help="evaluations averaged for the final performance")
     parser.add_argument(
-        "--reference", nargs="*", default=[], help="LABEL=SUCCESS_RATE dashed lines, e.g. 'potential field=0.795'"
+        "--reference", nargs="*", default=[], help="LABEL=SUCCESS_RATE dashed lines, e.g. 'potential field=0.788'"
     )
     args = parser.parse_args()
     runs = load(args.folders)

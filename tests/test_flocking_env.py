@@ -340,26 +340,11 @@ def test_render_rgb_array_and_save_gif(tmp_path):
 # Calibration ordering --------------------------------------------------------------------------------------------------
 
 
-def run_policy(policy, episodes=100, seed=0):
-    env = flocking_env.make_vec_env("flocking_v0", episodes, seed)
-    obs, done = env.reset(), np.zeros(episodes, dtype=bool)
-    success, returns, collided = np.zeros(episodes), np.zeros(episodes), np.zeros(episodes)
-    rng = np.random.default_rng(seed)
-    while not done.all():
-        actions = policy(obs, 4, env.core.config, rng=rng) if policy is flocking_env.random_policy else policy(obs, 4)
-        obs, _, _, _, infos = env.step(actions)
-        ep = infos["episode"]
-        new = ep["done"] & ~done
-        success[new], returns[new] = ep["success"][new], ep["return"][new].mean(axis=-1)
-        collided[new] = ep["collisions"][new] > 0
-        done |= ep["done"]
-    return success.mean(), returns.mean(), collided.mean()
-
-
 def test_calibration_ordering():
-    random_success, random_return, _ = run_policy(flocking_env.random_policy)
-    greedy_success, _, greedy_collided = run_policy(flocking_env.greedy_policy)
-    apf_success, apf_return, _ = run_policy(flocking_env.potential_field_policy)
-    assert random_success == 0.0
-    assert 0.4 < apf_success < 0.97 and apf_return > random_return + 10
-    assert greedy_success < apf_success and greedy_collided > 0.5
+    random, greedy, apf = (
+        flocking_env.evaluate_policy(policy, 100)
+        for policy in (flocking_env.random_policy, flocking_env.greedy_policy, flocking_env.potential_field_policy)
+    )
+    assert random["success"].mean() == 0.0
+    assert 0.4 < apf["success"].mean() < 0.97 and apf["return"].mean() > random["return"].mean() + 10
+    assert greedy["success"].mean() < apf["success"].mean() and (greedy["collisions"] > 0).mean() > 0.5

@@ -8,7 +8,6 @@ import re
 import subprocess
 import sys
 
-import numpy as np
 import pytest
 import torch
 import tyro
@@ -163,18 +162,6 @@ def test_mutual_help_ablations_run(script, ablation, tmp_path):
 EASY = {"target_distance_min": 1.0, "target_distance_max": 1.5, "accel_noise": 0.0, "target_radius": 0.6}
 
 
-def random_policy_return(episodes=32, seed=0):
-    env = flocking_env.make_vec_env("flocking_v0", episodes, seed, dict(n_agents=2, **EASY))
-    obs, rng = env.reset(), np.random.default_rng(seed)
-    returns, finished = np.zeros(episodes), np.zeros(episodes, dtype=bool)
-    while not finished.all():
-        obs, _, _, _, infos = env.step(flocking_env.random_policy(obs, 2, rng=rng))
-        new = infos["episode"]["done"] & ~finished
-        returns[new] = infos["episode"]["return"][new].mean(axis=-1)
-        finished |= infos["episode"]["done"]
-    return returns.mean()
-
-
 @pytest.mark.parametrize("script", SCRIPTS)
 def test_short_run_learns(script, tmp_path):
     args = [
@@ -195,6 +182,6 @@ def test_short_run_learns(script, tmp_path):
     result = run(script, *args, cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     final_return, final_success = (float(x) for x in eval_lines(result.stdout)[-1][1:])
-    baseline = random_policy_return()
+    baseline = flocking_env.evaluate_policy(flocking_env.random_policy, 32, n_agents=2, **EASY)["return"].mean()
     assert final_return > baseline + 10, (final_return, baseline)
     assert final_success > 0.25
