@@ -16,12 +16,6 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import flocking_env  # noqa: E402
 
-POLICIES = {
-    "random": flocking_env.random_policy,
-    "greedy": flocking_env.greedy_policy,
-    "potential field": flocking_env.potential_field_policy,
-}
-
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -37,7 +31,9 @@ def main():
         "| episodes with a flock break | timeouts without collision or break | mean length |"
     )
     print("|---|---|---|---|---|---|---|---|")
-    for name, policy in POLICIES.items():
+    for name in ("random", "greedy", "potential_field"):
+        policy = flocking_env.POLICIES[name]
+        name = name.replace("_", " ")
         s = flocking_env.evaluate_policy(policy, args.episodes, args.seed, n_agents=args.n_agents, **env_kwargs)
         ci = 1.96 * np.sqrt(s["success"].mean() * (1 - s["success"].mean()) / len(s["success"]))
         print(

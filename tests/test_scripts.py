@@ -105,7 +105,7 @@ BAD_ARGS = [
 ]
 
 
-def check_in_process(script, argv, capsys):
+def check_in_process(script, argv):
     """What a script does with its arguments before training (parse, check, build the envs), without a subprocess."""
     module = importlib.import_module(script[: -len(".py")])
     with pytest.raises(SystemExit) as exit_info:
@@ -118,8 +118,8 @@ def check_in_process(script, argv, capsys):
 
 @pytest.mark.parametrize("script", SCRIPTS)
 @pytest.mark.parametrize("bad", BAD_ARGS, ids=lambda bad: " ".join(bad))
-def test_bad_arguments_exit_with_one_line(script, bad, capsys):
-    check_in_process(script, bad, capsys)
+def test_bad_arguments_exit_with_one_line(script, bad):
+    check_in_process(script, bad)
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
@@ -140,14 +140,14 @@ MH_BAD_ARGS = [
 
 @pytest.mark.parametrize("script", MH_SCRIPTS)
 @pytest.mark.parametrize("bad", MH_BAD_ARGS, ids=lambda bad: " ".join(bad))
-def test_mutual_help_bad_arguments(script, bad, capsys):
-    check_in_process(script, bad, capsys)
+def test_mutual_help_bad_arguments(script, bad):
+    check_in_process(script, bad)
 
 
 @pytest.mark.parametrize("script", ["matd3.py", "mh_matd3.py"])
 @pytest.mark.parametrize("bad", [["--policy-frequency", "0"], ["--noise-clip", "-1"]], ids=lambda bad: " ".join(bad))
-def test_td3_bad_arguments(script, bad, capsys):
-    check_in_process(script, bad, capsys)
+def test_td3_bad_arguments(script, bad):
+    check_in_process(script, bad)
 
 
 @pytest.mark.parametrize("script", MH_SCRIPTS)
