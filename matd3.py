@@ -4,7 +4,8 @@
 - twin critics Q_i^1, Q_i^2 and the min target y_i = r_i + gamma (1 - terminated_i) min(Q'^1_i, Q'^2_i)(o', a~'),
 - target policy smoothing for every agent j: a~'_j = clip(pi'_j(o'_j) + clip(N(0, policy_noise), -noise_clip,
   noise_clip), low, high) (noise in units of half the action range),
-- delayed actor and target updates, every policy_frequency critic updates; the actors ascend Q^1.
+- delayed actor and target updates: `--policy-frequency` defaults to 2 (maddpg.py has the same flag at 1, no
+  delay); the actors ascend Q^1.
 `--global-reward` gives MATD3-GR.
 
 MADDPG (Lowe et al. 2017) with local rewards is the base:
@@ -18,7 +19,8 @@ on r_g = sum_j r_j (the paper's MADDPG-GR baseline).
 The n agents' networks are held as stacked weights (one batched matmul per layer for all agents), and every agent's
 critic input is built for the whole minibatch at once, so a training update has no Python loop over agents.
 All agents share one minibatch per update (as in the original MADDPG code). Each update follows the paper's
-Algorithm 1: actors, then critics, then soft target updates.
+Algorithm 1: actors, then critics, then soft target updates; with `--policy-frequency k` the actors and the targets
+move only every k-th update (TD3's delay, the default 1 is MADDPG's every update).
 `global_step` counts environment transitions: each vector step adds num_envs of them and makes one update
 (`--num-envs 4` takes 4x fewer updates per transition than `--num-envs 1`).
 """
@@ -29,6 +31,7 @@ import random
 import sys
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -91,14 +94,14 @@ class Args:
     """the batch size of samples from the replay memory"""
     exploration_noise: float = 0.1
     """the scale of the Gaussian exploration noise (times half the action range)"""
-    learning_starts: int = 5_000
-    """timestep to start learning (uniform random actions before it)"""
     policy_noise: float = 0.2
     """the scale of policy noise (target policy smoothing)"""
     noise_clip: float = 0.5
     """noise clip parameter of the Target Policy Smoothing Regularization"""
     policy_frequency: int = 2
-    """the frequency of training the actors and updating the targets (delayed)"""
+    """the frequency (in updates) of training the actors and updating the targets; 1 = every update, as MADDPG"""
+    learning_starts: int = 5_000
+    """timestep to start learning (uniform random actions before it)"""
     global_reward: bool = False
     """if toggled, every critic learns from the sum of all agents' rewards (MADDPG-GR)"""
     eval_frequency: int = 10_000
@@ -223,6 +226,16 @@ def joint_with_own(x, own):
     return torch.where(own_slot, own[None], x[None]).transpose(1, 2).reshape(n, batch, -1)
 
 
+class ReplayBufferSamples(NamedTuple):
+    """A minibatch, agent-major: observations (n, B, obs_dim), actions (n, B, act_dim), rewards (n, B), ..."""
+
+    observations: torch.Tensor
+    actions: torch.Tensor
+    next_observations: torch.Tensor
+    rewards: torch.Tensor
+    terminations: torch.Tensor
+
+
 class ReplayBuffer:
     """Transitions of all agents, stored as tensors of shape (buffer_size, n_agents, ...); samples are agent-major."""
 
@@ -247,28 +260,40 @@ class ReplayBuffer:
         self.size = min(self.size + len(obs), self.buffer_size)
 
     def sample(self, batch_size):
-        """A dict of agent-major tensors: observations (n, B, obs_dim), actions (n, B, act_dim), rewards (n, B), ..."""
         idx = torch.as_tensor(self.rng.integers(0, self.size, size=batch_size), device=self.device)
-        return {
-            "observations": self.observations[idx].transpose(0, 1),
-            "next_observations": self.next_observations[idx].transpose(0, 1),
-            "actions": self.actions[idx].transpose(0, 1),
-            "rewards": self.rewards[idx].T,
-            "terminations": self.terminations[idx].T,
-        }
+        return ReplayBufferSamples(
+            observations=self.observations[idx].transpose(0, 1),
+            actions=self.actions[idx].transpose(0, 1),
+            next_observations=self.next_observations[idx].transpose(0, 1),
+            rewards=self.rewards[idx].T,
+            terminations=self.terminations[idx].T,
+        )
 
 
-def update(data, actor, qf1, qf2, target_actor, qf1_target, qf2_target, actor_optimizer, q_optimizer, args, update_actor):
+def update(
+    data,
+    actor,
+    qf1,
+    qf2,
+    target_actor,
+    qf1_target,
+    qf2_target,
+    actor_optimizer,
+    q_optimizer,
+    args,
+    update_actor,
+):
     """One training update of all agents on a minibatch, in the order of Algorithm 1; returns per-agent logs.
     The actors and the targets move only when update_actor (every policy_frequency updates)."""
-    n_agents = data["rewards"].shape[0]
-    rewards = data["rewards"].sum(0, keepdim=True).expand(n_agents, -1) if args.global_reward else data["rewards"]
+    n_agents = data.rewards.shape[0]
+    rewards = data.rewards.sum(0, keepdim=True).expand(n_agents, -1) if args.global_reward else data.rewards
     logs = {}
 
     if update_actor:
         # actors (eq. 3): each agent's own action from its actor, the others' from the buffer
-        pi = actor(data["observations"])  # (n_agents, batch, act_dim)
-        actor_loss = -qf1(joint(data["observations"]), joint_with_own(data["actions"], pi)).mean(1)  # (n_agents,)
+        pi = actor(data.observations)  # (n_agents, batch, act_dim)
+        q_own = qf1(joint(data.observations), joint_with_own(data.actions, pi))  # (n_agents, batch)
+        actor_loss = -q_own.mean(1)  # (n_agents,)
         actor_optimizer.zero_grad()
         actor_loss.sum().backward()
         actor_optimizer.step()
@@ -276,23 +301,28 @@ def update(data, actor, qf1, qf2, target_actor, qf1_target, qf2_target, actor_op
 
     # critics (eq. 1-2), with the min of the twin targets on smoothed target actions
     with torch.no_grad():
-        clipped_noise = (torch.randn_like(data["actions"]) * args.policy_noise).clamp(-args.noise_clip, args.noise_clip)
-        next_actions = target_actor(data["next_observations"]) + clipped_noise * target_actor.action_scale
+        clipped_noise = (torch.randn_like(data.actions) * args.policy_noise).clamp(-args.noise_clip, args.noise_clip)
+        next_actions = target_actor(data.next_observations) + clipped_noise * target_actor.action_scale
         next_actions = next_actions.clamp(
             target_actor.action_bias - target_actor.action_scale, target_actor.action_bias + target_actor.action_scale
         )
-        qf1_next_target = qf1_target(joint(data["next_observations"]), joint(next_actions))
-        qf2_next_target = qf2_target(joint(data["next_observations"]), joint(next_actions))
+        qf1_next_target = qf1_target(joint(data.next_observations), joint(next_actions))
+        qf2_next_target = qf2_target(joint(data.next_observations), joint(next_actions))
         min_qf_next_target = torch.min(qf1_next_target, qf2_next_target)
-        next_q_value = rewards + args.gamma * (1 - data["terminations"]) * min_qf_next_target  # (n_agents, batch)
-    qf1_a_values = qf1(joint(data["observations"]), joint(data["actions"]))
-    qf2_a_values = qf2(joint(data["observations"]), joint(data["actions"]))
+        next_q_value = rewards + args.gamma * (1 - data.terminations) * min_qf_next_target  # (n_agents, batch)
+    qf1_a_values = qf1(joint(data.observations), joint(data.actions))
+    qf2_a_values = qf2(joint(data.observations), joint(data.actions))
     qf1_loss = F.mse_loss(qf1_a_values, next_q_value, reduction="none").mean(1)  # (n_agents,)
     qf2_loss = F.mse_loss(qf2_a_values, next_q_value, reduction="none").mean(1)
     qf_loss = qf1_loss + qf2_loss
     q_optimizer.zero_grad()
     qf_loss.sum().backward()
     q_optimizer.step()
+    logs["losses/qf1_values"] = qf1_a_values.detach().mean(1)
+    logs["losses/qf2_values"] = qf2_a_values.detach().mean(1)
+    logs["losses/qf1_loss"] = qf1_loss.detach()
+    logs["losses/qf2_loss"] = qf2_loss.detach()
+    logs["losses/qf_loss"] = qf_loss.detach() / 2.0
 
     if update_actor:
         # update the target networks
@@ -303,13 +333,7 @@ def update(data, actor, qf1, qf2, target_actor, qf1_target, qf2_target, actor_op
                 target_param.lerp_(param, args.tau)
             for param, target_param in zip(qf2.parameters(), qf2_target.parameters()):
                 target_param.lerp_(param, args.tau)
-    return logs | {
-        "losses/qf_values": qf1_a_values.detach().mean(1),
-        "losses/qf2_values": qf2_a_values.detach().mean(1),
-        "losses/qf_loss": qf_loss.detach() / 2.0,
-        "losses/qf1_loss": qf1_loss.detach(),
-        "losses/qf2_loss": qf2_loss.detach(),
-    }
+    return logs
 
 
 def evaluate(actor, envs, device, seed, capture_video=False):
@@ -351,8 +375,10 @@ if __name__ == "__main__":
 
     # env setup
     envs = make_env(args, args.num_envs, args.seed)
-    eval_envs = make_env(args, args.eval_episodes, args.seed + 100_000, args.capture_video)
+    eval_seed = args.seed + 100_000  # the same evaluation episodes at every evaluation, none of them seen in training
+    eval_envs = make_env(args, args.eval_episodes, eval_seed, args.capture_video)
 
+    # ALGO LOGIC: initialize agent here:
     actor = Actor(envs).to(device)
     qf1 = QNetwork(envs).to(device)
     qf2 = QNetwork(envs).to(device)
@@ -374,7 +400,7 @@ if __name__ == "__main__":
     actor_optimizer = optim.Adam(actor.parameters(), lr=args.actor_learning_rate, fused=True)
 
     if args.eval_only:
-        eval_return, eval_success, frames = evaluate(actor, eval_envs, device, args.seed + 100_000, args.capture_video)
+        eval_return, eval_success, frames = evaluate(actor, eval_envs, device, eval_seed, args.capture_video)
         print(f"eval_only: {args.eval_episodes} episodes, eval_return={eval_return:.2f}, eval_success_rate={eval_success:.2f}")
         if args.capture_video:
             os.makedirs(f"videos/{run_name}", exist_ok=True)
@@ -437,7 +463,17 @@ if __name__ == "__main__":
             data = rb.sample(args.batch_size)
             update_actor = iteration % args.policy_frequency == 0
             logs = update(
-                data, actor, qf1, qf2, target_actor, qf1_target, qf2_target, actor_optimizer, q_optimizer, args, update_actor
+                data,
+                actor,
+                qf1,
+                qf2,
+                target_actor,
+                qf1_target,
+                qf2_target,
+                actor_optimizer,
+                q_optimizer,
+                args,
+                update_actor,
             )
             if iteration % 100 == 0:
                 for tag, value in logs.items():
@@ -445,7 +481,7 @@ if __name__ == "__main__":
                 writer.add_scalar("charts/SPS", int(global_step / (time.time() - start_time)), global_step)
 
         if global_step // args.eval_frequency > (global_step - args.num_envs) // args.eval_frequency:
-            eval_return, eval_success, frames = evaluate(actor, eval_envs, device, args.seed + 100_000, args.capture_video)
+            eval_return, eval_success, frames = evaluate(actor, eval_envs, device, eval_seed, args.capture_video)
             writer.add_scalar("eval/episodic_return", eval_return, global_step)
             if envs.is_flocking:
                 writer.add_scalar("eval/success_rate", eval_success, global_step)
@@ -458,7 +494,13 @@ if __name__ == "__main__":
     if args.save_model:
         model_path = f"runs/{run_name}/{args.exp_name}.cleanrl_model"
         torch.save(
-            {"actor": actor.state_dict(), "qf1": qf1.state_dict(), "qf2": qf2.state_dict(), "args": vars(args)}, model_path
+            {
+                "actor": actor.state_dict(),
+                "qf1": qf1.state_dict(),
+                "qf2": qf2.state_dict(),
+                "args": vars(args),
+            },
+            model_path,
         )
         print(f"model saved to {model_path}")
 

@@ -20,7 +20,8 @@ MATD3 (Ackermann et al. 2019): maddpg.py with TD3's three changes; `diff maddpg.
 - twin critics Q_i^1, Q_i^2 and the min target y_i = r_i + gamma (1 - terminated_i) min(Q'^1_i, Q'^2_i)(o', a~'),
 - target policy smoothing for every agent j: a~'_j = clip(pi'_j(o'_j) + clip(N(0, policy_noise), -noise_clip,
   noise_clip), low, high) (noise in units of half the action range),
-- delayed actor and target updates, every policy_frequency critic updates; the actors ascend Q^1.
+- delayed actor and target updates: `--policy-frequency` defaults to 2 (maddpg.py has the same flag at 1, no
+  delay); the actors ascend Q^1.
 `--global-reward` gives MATD3-GR.
 
 MADDPG (Lowe et al. 2017) with local rewards is the base:
@@ -34,7 +35,8 @@ on r_g = sum_j r_j (the paper's MADDPG-GR baseline).
 The n agents' networks are held as stacked weights (one batched matmul per layer for all agents), and every agent's
 critic input is built for the whole minibatch at once, so a training update has no Python loop over agents.
 All agents share one minibatch per update (as in the original MADDPG code). Each update follows the paper's
-Algorithm 1: actors, then critics, then soft target updates.
+Algorithm 1: actors, then critics, then soft target updates; with `--policy-frequency k` the actors and the targets
+move only every k-th update (TD3's delay, the default 1 is MADDPG's every update).
 `global_step` counts environment transitions: each vector step adds num_envs of them and makes one update
 (`--num-envs 4` takes 4x fewer updates per transition than `--num-envs 1`).
 """
@@ -45,6 +47,7 @@ import random
 import sys
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -107,16 +110,20 @@ class Args:
     """the batch size of samples from the replay memory"""
     exploration_noise: float = 0.1
     """the scale of the Gaussian exploration noise (times half the action range)"""
-    learning_starts: int = 5_000
-    """timestep to start learning (uniform random actions before it)"""
     policy_noise: float = 0.2
     """the scale of policy noise (target policy smoothing)"""
     noise_clip: float = 0.5
     """noise clip parameter of the Target Policy Smoothing Regularization"""
     policy_frequency: int = 2
-    """the frequency of training the actors and updating the targets (delayed)"""
+    """the frequency (in updates) of training the actors and updating the targets; 1 = every update, as MADDPG"""
+    learning_starts: int = 5_000
+    """timestep to start learning (uniform random actions before it)"""
     global_reward: bool = False
     """if toggled, every critic learns from the sum of all agents' rewards (MADDPG-GR)"""
+    eval_frequency: int = 10_000
+    """environment transitions between evaluations"""
+    eval_episodes: int = 32
+    """number of evaluation episodes (run in parallel, without exploration noise)"""
     eta: float = 0.05
     """eta of eq. 5: an expected action is imitated when Q_i(expected) + eta > Q_i(own)"""
     beta: float = 2.0
@@ -125,10 +132,6 @@ class Args:
     """ablation: every gate is 1 (full adoption of the expected actions)"""
     no_marl: bool = False
     """ablation: drop the MADDPG actor loss from eq. 6 (only help the others)"""
-    eval_frequency: int = 10_000
-    """environment transitions between evaluations"""
-    eval_episodes: int = 32
-    """number of evaluation episodes (run in parallel, without exploration noise)"""
 
 
 def check_args(args):
@@ -251,7 +254,7 @@ class ExpectedActor(nn.Module):
         self.fc2 = StackedLinear(n, 64, 64)
         self.fc_mu = StackedLinear(n, 64, (n - 1) * envs.act_dim)
         low, high = torch.as_tensor(envs.action_low), torch.as_tensor(envs.action_high)  # (n, act_dim)
-        others = others_index(n)[1].reshape(n, n - 1)
+        others = torch.arange(n).expand(n, n)[~torch.eye(n, dtype=torch.bool)].reshape(n, n - 1)  # row i: j != i
         self.register_buffer("action_scale", ((high - low) / 2.0)[others][:, None])  # (n, 1, n - 1, act_dim)
         self.register_buffer("action_bias", ((high + low) / 2.0)[others][:, None])
 
@@ -260,12 +263,6 @@ class ExpectedActor(nn.Module):
         x = F.relu(self.fc2(x))
         x = torch.tanh(self.fc_mu(x)).unflatten(-1, self.action_scale.shape[-2:])
         return x * self.action_scale + self.action_bias
-
-
-def others_index(n, device=None):
-    """Flat indices of the ordered pairs (i, j != i), j in index order: (i_index, j_index), each (n * (n - 1),)."""
-    pairs = torch.tensor([(i, j) for i in range(n) for j in range(n) if j != i], device=device)
-    return pairs[:, 0], pairs[:, 1]
 
 
 def joint(x):
@@ -284,18 +281,21 @@ def joint_with_own(x, own):
 def expected_of(expected):
     """mu_j(o, i) for every agent i: (n_j, B, n - 1, act_dim) -> (n_i, n - 1, B, act_dim), j != i in index order."""
     n, batch, _, act_dim = expected.shape
-    i_index, j_index = others_index(n, expected.device)
-    full = expected.new_zeros(n, n, batch, act_dim)  # full[j, i] = mu_j(o, i)
-    full[i_index, j_index] = expected.transpose(1, 2).reshape(n * (n - 1), batch, act_dim)
-    return full.transpose(0, 1)[i_index, j_index].reshape(n, n - 1, batch, act_dim)
+    others = ~torch.eye(n, dtype=torch.bool, device=expected.device)  # others[j, i]: i != j
+    full = expected.new_zeros(n, n, batch, act_dim)  # full[j, i] = mu_j(o, i), what agent j expects of agent i
+    full[others] = expected.transpose(1, 2).flatten(0, 1)  # row j: mu_j's n - 1 actions, in index order
+    return full.transpose(0, 1)[others].unflatten(0, (n, n - 1))  # row i: every mu_j(o, i), in index order of j
 
 
 def joint_with_expected(pi, expected):
-    """Critic i's joint action, slot i = pi[i] and the others = mu_i(o): (n, B, d), (n, B, n - 1, d) -> (n, B, n * d)."""
+    """Critic i's joint action for eq. 4: pi[i] in slot i and mu_i(o)'s n - 1 actions, in index order, in the other
+    slots: (n, B, d), (n, B, n - 1, d) -> (n, B, n * d)."""
     n, batch, act_dim = pi.shape
-    slots = torch.cat([expected, pi[:, :, None]], 2)  # (n, B, n, act_dim): mu_i's n - 1 slots, then pi_i
-    order = torch.tensor([[s - (s > i) if s != i else n - 1 for s in range(n)] for i in range(n)], device=pi.device)
-    return torch.take_along_dim(slots, order[:, None, :, None], 2).reshape(n, batch, -1)
+    own = torch.eye(n, dtype=torch.bool, device=pi.device)  # own[i, s]: slot s of critic i is agent i's
+    slots = pi.new_zeros(n, n, batch, act_dim)  # (critic, slot, B, act_dim)
+    slots[own] = pi
+    slots[~own] = expected.transpose(1, 2).flatten(0, 1)  # critic i's other slots, in index order: mu_i(o)
+    return slots.transpose(1, 2).reshape(n, batch, -1)
 
 
 def help_loss(pi, expected_for_me, q_own, q_expected, eta, selective=True):
@@ -306,6 +306,16 @@ def help_loss(pi, expected_for_me, q_own, q_expected, eta, selective=True):
     gate = (q_expected + eta - q_own[:, None] > 0).float() if selective else torch.ones_like(q_expected)
     distance = torch.linalg.vector_norm(pi[:, None] - expected_for_me.detach(), dim=-1)
     return (distance * gate.detach()).mean(dim=(1, 2)), gate, distance
+
+
+class ReplayBufferSamples(NamedTuple):
+    """A minibatch, agent-major: observations (n, B, obs_dim), actions (n, B, act_dim), rewards (n, B), ..."""
+
+    observations: torch.Tensor
+    actions: torch.Tensor
+    next_observations: torch.Tensor
+    rewards: torch.Tensor
+    terminations: torch.Tensor
 
 
 class ReplayBuffer:
@@ -332,15 +342,14 @@ class ReplayBuffer:
         self.size = min(self.size + len(obs), self.buffer_size)
 
     def sample(self, batch_size):
-        """A dict of agent-major tensors: observations (n, B, obs_dim), actions (n, B, act_dim), rewards (n, B), ..."""
         idx = torch.as_tensor(self.rng.integers(0, self.size, size=batch_size), device=self.device)
-        return {
-            "observations": self.observations[idx].transpose(0, 1),
-            "next_observations": self.next_observations[idx].transpose(0, 1),
-            "actions": self.actions[idx].transpose(0, 1),
-            "rewards": self.rewards[idx].T,
-            "terminations": self.terminations[idx].T,
-        }
+        return ReplayBufferSamples(
+            observations=self.observations[idx].transpose(0, 1),
+            actions=self.actions[idx].transpose(0, 1),
+            next_observations=self.next_observations[idx].transpose(0, 1),
+            rewards=self.rewards[idx].T,
+            terminations=self.terminations[idx].T,
+        )
 
 
 def update(
@@ -360,26 +369,26 @@ def update(
 ):
     """One training update of all agents on a minibatch, in the order of Algorithm 1; returns per-agent logs.
     The actors, the expected-action policies and the targets move only when update_actor (every policy_frequency updates)."""
-    n_agents = data["rewards"].shape[0]
-    rewards = data["rewards"].sum(0, keepdim=True).expand(n_agents, -1) if args.global_reward else data["rewards"]
+    n_agents = data.rewards.shape[0]
+    rewards = data.rewards.sum(0, keepdim=True).expand(n_agents, -1) if args.global_reward else data.rewards
     logs = {}
 
     if update_actor:
         # expected actions for every agent i from every mu_j, j != i
         with torch.no_grad():
-            expected_for_me = expected_of(
-                expected_actor(joint(data["observations"]))
-            )  # (n_agents, n_agents - 1, batch, act_dim)
-            batch = data["actions"].shape[1]
-            others_actions = data["actions"].repeat(1, n_agents - 1, 1)  # (n_agents, (n_agents - 1) * batch, act_dim)
+            expected_for_me = expected_of(expected_actor(joint(data.observations)))  # (n_agents, n_agents - 1, batch, act_dim)
+            # Q_i(o, a_i = mu_j(o, i)) for all n - 1 proposals in one critic call: the proposals are folded into the
+            # batch axis, so the joint observations and the buffer actions are repeated once per proposal
+            batch = data.actions.shape[1]
+            others_actions = data.actions.repeat(1, n_agents - 1, 1)  # (n_agents, (n_agents - 1) * batch, act_dim)
             q_expected = qf1(
-                joint(data["observations"]).repeat(1, n_agents - 1, 1),
+                joint(data.observations).repeat(1, n_agents - 1, 1),
                 joint_with_own(others_actions, expected_for_me.flatten(1, 2)),
-            ).unflatten(1, (n_agents - 1, batch))  # (n_agents, n_agents - 1, batch): Q_i(o, a_i = mu_j(o, i))
+            ).unflatten(1, (n_agents - 1, batch))  # (n_agents, n_agents - 1, batch)
 
         # actors (eq. 6): the MADDPG loss (eq. 3) plus alpha_i (eq. 7) times the help loss (eq. 5)
-        pi = actor(data["observations"])  # (n_agents, batch, act_dim)
-        q_own = qf1(joint(data["observations"]), joint_with_own(data["actions"], pi))  # (n_agents, batch)
+        pi = actor(data.observations)  # (n_agents, batch, act_dim)
+        q_own = qf1(joint(data.observations), joint_with_own(data.actions, pi))  # (n_agents, batch)
         actor_loss = -q_own.mean(1)  # (n_agents,)
         mh_help_loss, gate, distance = help_loss(
             pi, expected_for_me, q_own.detach(), q_expected, args.eta, not args.no_selectivity
@@ -393,31 +402,35 @@ def update(
 
     # critics (eq. 1-2), with the min of the twin targets on smoothed target actions
     with torch.no_grad():
-        clipped_noise = (torch.randn_like(data["actions"]) * args.policy_noise).clamp(-args.noise_clip, args.noise_clip)
-        next_actions = target_actor(data["next_observations"]) + clipped_noise * target_actor.action_scale
+        clipped_noise = (torch.randn_like(data.actions) * args.policy_noise).clamp(-args.noise_clip, args.noise_clip)
+        next_actions = target_actor(data.next_observations) + clipped_noise * target_actor.action_scale
         next_actions = next_actions.clamp(
             target_actor.action_bias - target_actor.action_scale, target_actor.action_bias + target_actor.action_scale
         )
-        qf1_next_target = qf1_target(joint(data["next_observations"]), joint(next_actions))
-        qf2_next_target = qf2_target(joint(data["next_observations"]), joint(next_actions))
+        qf1_next_target = qf1_target(joint(data.next_observations), joint(next_actions))
+        qf2_next_target = qf2_target(joint(data.next_observations), joint(next_actions))
         min_qf_next_target = torch.min(qf1_next_target, qf2_next_target)
-        next_q_value = rewards + args.gamma * (1 - data["terminations"]) * min_qf_next_target  # (n_agents, batch)
-    qf1_a_values = qf1(joint(data["observations"]), joint(data["actions"]))
-    qf2_a_values = qf2(joint(data["observations"]), joint(data["actions"]))
+        next_q_value = rewards + args.gamma * (1 - data.terminations) * min_qf_next_target  # (n_agents, batch)
+    qf1_a_values = qf1(joint(data.observations), joint(data.actions))
+    qf2_a_values = qf2(joint(data.observations), joint(data.actions))
     qf1_loss = F.mse_loss(qf1_a_values, next_q_value, reduction="none").mean(1)  # (n_agents,)
     qf2_loss = F.mse_loss(qf2_a_values, next_q_value, reduction="none").mean(1)
     qf_loss = qf1_loss + qf2_loss
     q_optimizer.zero_grad()
     qf_loss.sum().backward()
     q_optimizer.step()
+    logs["losses/qf1_values"] = qf1_a_values.detach().mean(1)
+    logs["losses/qf2_values"] = qf2_a_values.detach().mean(1)
+    logs["losses/qf1_loss"] = qf1_loss.detach()
+    logs["losses/qf2_loss"] = qf2_loss.detach()
+    logs["losses/qf_loss"] = qf_loss.detach() / 2.0
 
     if update_actor:
         # expected-action policies (eq. 4): only mu_i moves, with the updated pi_i and Q_i held fixed
         with torch.no_grad():
-            pi = actor(data["observations"])
-        expected_loss = -qf1(
-            joint(data["observations"]), joint_with_expected(pi, expected_actor(joint(data["observations"])))
-        ).mean(1)
+            pi = actor(data.observations)
+        joint_observations = joint(data.observations)
+        expected_loss = -qf1(joint_observations, joint_with_expected(pi, expected_actor(joint_observations))).mean(1)
         expected_optimizer.zero_grad()
         expected_loss.sum().backward()
         expected_optimizer.step()
@@ -436,13 +449,7 @@ def update(
                 target_param.lerp_(param, args.tau)
             for param, target_param in zip(qf2.parameters(), qf2_target.parameters()):
                 target_param.lerp_(param, args.tau)
-    return logs | {
-        "losses/qf_values": qf1_a_values.detach().mean(1),
-        "losses/qf2_values": qf2_a_values.detach().mean(1),
-        "losses/qf_loss": qf_loss.detach() / 2.0,
-        "losses/qf1_loss": qf1_loss.detach(),
-        "losses/qf2_loss": qf2_loss.detach(),
-    }
+    return logs
 
 
 def evaluate(actor, envs, device, seed, capture_video=False):
@@ -484,8 +491,10 @@ if __name__ == "__main__":
 
     # env setup
     envs = make_env(args, args.num_envs, args.seed)
-    eval_envs = make_env(args, args.eval_episodes, args.seed + 100_000, args.capture_video)
+    eval_seed = args.seed + 100_000  # the same evaluation episodes at every evaluation, none of them seen in training
+    eval_envs = make_env(args, args.eval_episodes, eval_seed, args.capture_video)
 
+    # ALGO LOGIC: initialize agent here:
     actor = Actor(envs).to(device)
     qf1 = QNetwork(envs).to(device)
     qf2 = QNetwork(envs).to(device)
@@ -510,7 +519,7 @@ if __name__ == "__main__":
     expected_optimizer = optim.Adam(expected_actor.parameters(), lr=args.actor_learning_rate, fused=True)
 
     if args.eval_only:
-        eval_return, eval_success, frames = evaluate(actor, eval_envs, device, args.seed + 100_000, args.capture_video)
+        eval_return, eval_success, frames = evaluate(actor, eval_envs, device, eval_seed, args.capture_video)
         print(f"eval_only: {args.eval_episodes} episodes, eval_return={eval_return:.2f}, eval_success_rate={eval_success:.2f}")
         if args.capture_video:
             os.makedirs(f"videos/{run_name}", exist_ok=True)
@@ -593,7 +602,7 @@ if __name__ == "__main__":
                 writer.add_scalar("charts/SPS", int(global_step / (time.time() - start_time)), global_step)
 
         if global_step // args.eval_frequency > (global_step - args.num_envs) // args.eval_frequency:
-            eval_return, eval_success, frames = evaluate(actor, eval_envs, device, args.seed + 100_000, args.capture_video)
+            eval_return, eval_success, frames = evaluate(actor, eval_envs, device, eval_seed, args.capture_video)
             writer.add_scalar("eval/episodic_return", eval_return, global_step)
             if envs.is_flocking:
                 writer.add_scalar("eval/success_rate", eval_success, global_step)

@@ -41,13 +41,13 @@ def fake_envs(n, obs_dim, act_dim):
 
 def fake_batch(n, batch, obs_dim, act_dim):
     g = torch.Generator().manual_seed(0)
-    return {
-        "observations": torch.randn(n, batch, obs_dim, generator=g),
-        "next_observations": torch.randn(n, batch, obs_dim, generator=g),
-        "actions": torch.rand(n, batch, act_dim, generator=g) * 2 - 1,
-        "rewards": torch.randn(n, batch, generator=g),
-        "terminations": (torch.rand(n, batch, generator=g) < 0.05).float(),
-    }
+    return maddpg.ReplayBufferSamples(
+        observations=torch.randn(n, batch, obs_dim, generator=g),
+        actions=torch.rand(n, batch, act_dim, generator=g) * 2 - 1,
+        next_observations=torch.randn(n, batch, obs_dim, generator=g),
+        rewards=torch.randn(n, batch, generator=g),
+        terminations=(torch.rand(n, batch, generator=g) < 0.05).float(),
+    )
 
 
 class PerAgentMADDPG:
@@ -68,7 +68,7 @@ class PerAgentMADDPG:
 
     def update(self, data):
         n, args = self.n, self.args
-        obs, actions = data["observations"], data["actions"]
+        obs, actions = data.observations, data.actions
         joint_obs = torch.cat(list(obs), -1)
         for i in range(n):
             acts = list(actions)
@@ -78,12 +78,12 @@ class PerAgentMADDPG:
             loss.backward()
             self.actor_opts[i].step()
         with torch.no_grad():
-            next_joint_obs = torch.cat(list(data["next_observations"]), -1)
-            next_acts = [self.target_actors[j](data["next_observations"][j]) for j in range(n)]
+            next_joint_obs = torch.cat(list(data.next_observations), -1)
+            next_acts = [self.target_actors[j](data.next_observations[j]) for j in range(n)]
         for i in range(n):
             with torch.no_grad():
                 target = self.target_critics[i](torch.cat([next_joint_obs] + next_acts, -1)).squeeze(-1)
-                y = data["rewards"][i] + args.gamma * (1 - data["terminations"][i]) * target
+                y = data.rewards[i] + args.gamma * (1 - data.terminations[i]) * target
             q = self.critics[i](torch.cat([joint_obs] + list(actions), -1)).squeeze(-1)
             loss = F.mse_loss(q, y)
             self.critic_opts[i].zero_grad()
@@ -101,7 +101,7 @@ def stacked_maddpg(n, obs_dim, act_dim, args):
     target_actor, qf1_target = copy.deepcopy(actor), copy.deepcopy(qf1)
     actor_opt = torch.optim.Adam(actor.parameters(), lr=1e-3, fused=True)
     q_opt = torch.optim.Adam(qf1.parameters(), lr=1e-3, fused=True)
-    return lambda data: maddpg.update(data, actor, qf1, target_actor, qf1_target, actor_opt, q_opt, args)
+    return lambda data: maddpg.update(data, actor, qf1, target_actor, qf1_target, actor_opt, q_opt, args, True)
 
 
 def stacked_mh_maddpg(n, obs_dim, act_dim, args):
@@ -109,7 +109,7 @@ def stacked_mh_maddpg(n, obs_dim, act_dim, args):
     actor, qf1, expected_actor = mh_maddpg.Actor(envs), mh_maddpg.QNetwork(envs), mh_maddpg.ExpectedActor(envs)
     target_actor, qf1_target = copy.deepcopy(actor), copy.deepcopy(qf1)
     opts = [torch.optim.Adam(m.parameters(), lr=1e-3, fused=True) for m in (actor, qf1, expected_actor)]
-    return lambda data: mh_maddpg.update(data, actor, qf1, expected_actor, target_actor, qf1_target, *opts, args)
+    return lambda data: mh_maddpg.update(data, actor, qf1, expected_actor, target_actor, qf1_target, *opts, args, True)
 
 
 def stacked_matd3(module, n, obs_dim, act_dim, args):

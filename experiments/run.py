@@ -3,7 +3,8 @@
     python experiments/run.py --scripts maddpg.py mh_maddpg.py --seeds 1 2 3 [--workers 2] [--out results] [-- extra args]
 
 Each run is `python SCRIPT --seed S --no-cuda [extra args]` in `OUT/`, so its TensorBoard logs land in `OUT/runs/` and
-its console output in `OUT/logs/SCRIPT-NAME__S.log`. A script may carry its own flags after a colon, quoted:
+its console output in `OUT/logs/SCRIPT-NAME__S.log`, whose first lines are the command and the git commit it ran at
+("+dirty" when the work tree had uncommitted changes). A script may carry its own flags after a colon, quoted:
 "mh_maddpg.py:--no-selectivity --exp-name mh_maddpg_no_selectivity". With --workers 2 each run gets one thread.
 Then `python experiments/plot.py OUT` draws the curves and prints the final-performance table.
 """
@@ -19,6 +20,18 @@ from concurrent.futures import ThreadPoolExecutor
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
+def git_commit():
+    """The commit HEAD is at, with "+dirty" when tracked files have uncommitted changes ("unknown" outside git)."""
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True)
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True, text=True
+        )
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return commit.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+
+
 def launch(script_spec, seed, out, extra, threads):
     script, _, own_flags = script_spec.partition(":")
     flags = shlex.split(own_flags)
@@ -28,6 +41,7 @@ def launch(script_spec, seed, out, extra, threads):
     start = time.time()
     with open(log_path, "w") as log:
         log.write(" ".join(shlex.quote(c) for c in cmd) + "\n")
+        log.write(f"# git commit {git_commit()}\n")
         log.flush()
         code = subprocess.call(
             cmd, cwd=out, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": str(threads)}

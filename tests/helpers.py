@@ -1,9 +1,23 @@
-"""Hand-made inputs shared by the algorithm tests: a stand-in for the vec env and an agent-major minibatch."""
+"""Shared by the tests: the algorithm scripts (discovered, so a new script is tested without being listed), a stand-in
+for the vec env, an agent-major minibatch, and every script's networks and optimizers built from its update() signature."""
 
+import copy
+import inspect
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import torch
+
+import maddpg
+
+ROOT = Path(__file__).resolve().parent.parent
+SCRIPTS = sorted(p.name for p in ROOT.glob("*.py") if p.name != "flocking_env.py")  # every algorithm script
+MODULES = [s[: -len(".py")] for s in SCRIPTS]
+
+# update() arguments by name: the network class each learnable one is, and what each optimizer steps
+NETWORKS = {"actor": "Actor", "qf1": "QNetwork", "qf2": "QNetwork", "expected_actor": "ExpectedActor"}
+OPTIMIZERS = {"actor_optimizer": ("actor",), "q_optimizer": ("qf1", "qf2"), "expected_optimizer": ("expected_actor",)}
 
 
 def fake_envs(n=3, obs_dim=5, act_dim=2):
@@ -20,10 +34,38 @@ def fake_envs(n=3, obs_dim=5, act_dim=2):
 def batch(n=3, b=7, obs_dim=5, act_dim=2, seed=0):
     """A minibatch as ReplayBuffer.sample returns it; every third sample is terminated (y = r), the rest bootstrap."""
     g = torch.Generator().manual_seed(seed)
-    return {
-        "observations": torch.randn(n, b, obs_dim, generator=g),
-        "next_observations": torch.randn(n, b, obs_dim, generator=g),
-        "actions": torch.rand(n, b, act_dim, generator=g) * 2 - 1,
-        "rewards": torch.randn(n, b, generator=g),
-        "terminations": (torch.arange(b) % 3 == 0).float().expand(n, b),
-    }
+    return maddpg.ReplayBufferSamples(
+        observations=torch.randn(n, b, obs_dim, generator=g),
+        actions=torch.rand(n, b, act_dim, generator=g) * 2 - 1,
+        next_observations=torch.randn(n, b, obs_dim, generator=g),
+        rewards=torch.randn(n, b, generator=g),
+        terminations=(torch.arange(b) % 3 == 0).float().expand(n, b),
+    )
+
+
+class Learner:
+    """The arguments of module.update between data and args, built as the script builds them (networks in the order
+    of update()'s signature, targets as copies, Adam optimizers); .update(data, args, update_actor) makes one update."""
+
+    def __init__(self, module, envs, seed=0, lr=1e-3):
+        self.module = module
+        self.names = [p for p in inspect.signature(module.update).parameters if p not in ("data", "args", "update_actor")]
+        torch.manual_seed(seed)
+        self.parts = {name: getattr(module, NETWORKS[name])(envs) for name in self.names if name in NETWORKS}
+        for name in self.names:
+            if name.startswith("target_") or name.endswith("_target"):
+                self.parts[name] = copy.deepcopy(self.parts[name.removeprefix("target_").removesuffix("_target")])
+        for name in self.names:
+            if name in OPTIMIZERS:
+                params = [p for net in OPTIMIZERS[name] if net in self.parts for p in self.parts[net].parameters()]
+                self.parts[name] = torch.optim.Adam(params, lr=lr)
+
+    def __getitem__(self, name):
+        return self.parts[name]
+
+    def networks(self):
+        """Name -> network, every network update() takes (targets included)."""
+        return {name: part for name, part in self.parts.items() if isinstance(part, torch.nn.Module)}
+
+    def update(self, data, args, update_actor=True):
+        return self.module.update(data, *(self.parts[name] for name in self.names), args, update_actor)

@@ -4,7 +4,6 @@ the delayed actor (and expected-action policy) updates, and MH-MATD3 with beta =
 import copy
 from types import SimpleNamespace
 
-import pytest
 import torch
 import torch.nn.functional as F
 from helpers import batch, fake_envs
@@ -54,10 +53,10 @@ def test_twin_critic_target_is_the_min_of_both():
     actor, qf1, qf2, target_actor, qf1_target, qf2_target = s[:6]
     args = td3_args(policy_noise=0.0)  # no smoothing: the target actions are exactly pi'(o')
     with torch.no_grad():
-        next_joint = (matd3.joint(data["next_observations"]), matd3.joint(target_actor(data["next_observations"])))
+        next_joint = (matd3.joint(data.next_observations), matd3.joint(target_actor(data.next_observations)))
         target = torch.min(qf1_target(*next_joint), qf2_target(*next_joint))
-        y = data["rewards"] + 0.9 * (1 - data["terminations"]) * target
-        joint = (matd3.joint(data["observations"]), matd3.joint(data["actions"]))
+        y = data.rewards + 0.9 * (1 - data.terminations) * target
+        joint = (matd3.joint(data.observations), matd3.joint(data.actions))
         expected1, expected2 = (
             F.mse_loss(qf1(*joint), y, reduction="none").mean(1),
             F.mse_loss(qf2(*joint), y, reduction="none").mean(1),
@@ -83,32 +82,12 @@ def test_smoothing_noise_stays_within_its_clip_and_the_action_bounds(monkeypatch
     args = td3_args(policy_noise=10.0, noise_clip=0.3)  # huge noise: everything is clipped
     matd3_update(data, s, args, update_actor=False)
     with torch.no_grad():
-        pi_target = s[3](data["next_observations"])  # (n, B, act)
+        pi_target = s[3](data.next_observations)  # (n, B, act)
     next_actions = seen["next_actions"][0].reshape(4000, 3, 2).transpose(0, 1)
     deviation = next_actions - pi_target
     assert deviation.abs().max() <= 0.3 + 1e-6  # |clipped noise| * action_scale (= 1)
     assert next_actions.abs().max() <= 1.0
     assert (deviation.abs() > 0.29).float().mean() > 0.5  # the clip is hit, not a lucky draw
-
-
-@pytest.mark.parametrize("module", ["matd3", "mh_matd3"])
-def test_actor_and_targets_move_only_on_policy_steps(module):
-    envs = fake_envs()
-    data = batch()
-    s = matd3_setup(envs) if module == "matd3" else mh_setup(envs)
-    step = matd3_update if module == "matd3" else mh_update
-    frozen = [copy.deepcopy(m) for m in s if isinstance(m, torch.nn.Module)]
-    logs = step(data, s, td3_args(), update_actor=False)
-    assert "losses/actor_loss" not in logs
-    modules = [m for m in s if isinstance(m, torch.nn.Module)]
-    critics = (1, 2)
-    for k, (before, after) in enumerate(zip(frozen, modules)):
-        same = all(torch.equal(p, q) for p, q in zip(before.parameters(), after.parameters()))
-        assert same != (k in critics), k  # only the critics moved
-    logs = step(data, s, td3_args(), update_actor=True)
-    assert "losses/actor_loss" in logs
-    for before, after in zip(frozen, modules):
-        assert not all(torch.equal(p, q) for p, q in zip(before.parameters(), after.parameters()))
 
 
 def test_mh_matd3_with_beta_zero_is_matd3():
@@ -127,10 +106,26 @@ def test_mh_matd3_with_beta_zero_is_matd3():
 
 def test_mh_matd3_gate_and_alpha_use_q1():
     envs = fake_envs()
-    data = batch()
+    data = batch(b=64)
     s = mh_setup(envs)
-    actor, qf1 = s[0], s[1]
+    actor, qf1, qf2, expected_actor = s[:4]
     with torch.no_grad():
-        q1 = qf1(mh_matd3.joint(data["observations"]), mh_matd3.joint_with_own(data["actions"], actor(data["observations"])))
+        for p in qf2.parameters():  # make Q^2 disagree with Q^1, so that a gate built from Q^2 shows
+            p.add_(torch.randn_like(p))
+        joint_obs = mh_matd3.joint(data.observations)
+        expected_for_me = mh_matd3.expected_of(expected_actor(joint_obs))  # (n, n - 1, B, act_dim)
+        pi = actor(data.observations)
+
+        def gate_and_q_own(qf):
+            q_own = qf(joint_obs, mh_matd3.joint_with_own(data.actions, pi))
+            q_expected = torch.stack(
+                [qf(joint_obs, mh_matd3.joint_with_own(data.actions, expected_for_me[:, k])) for k in range(2)], 1
+            )  # (n, n - 1, B)
+            return (q_expected + 0.05 - q_own[:, None] > 0).float().mean(dim=(1, 2)), q_own
+
+        gate1, q1 = gate_and_q_own(qf1)
+        gate2, _ = gate_and_q_own(qf2)
+    assert not torch.equal(gate1, gate2)
     logs = mh_update(data, s, td3_args(beta=1.5), update_actor=True)
     torch.testing.assert_close(logs["mh/alpha"], 1.5 * q1.abs().mean(1))
+    torch.testing.assert_close(logs["mh/gate_open_fraction"], gate1)

@@ -27,7 +27,7 @@ def mh_setup(envs, seed=0):
 
 def mh_update(data, setup, args):
     actor, qf1, expected_actor, target_actor, qf1_target, (a_opt, q_opt, e_opt) = setup
-    return mh_maddpg.update(data, actor, qf1, expected_actor, target_actor, qf1_target, a_opt, q_opt, e_opt, args)
+    return mh_maddpg.update(data, actor, qf1, expected_actor, target_actor, qf1_target, a_opt, q_opt, e_opt, args, True)
 
 
 # Indexing ------------------------------------------------------------------------------------------------------------
@@ -84,12 +84,12 @@ def test_no_gradient_reaches_mu_or_the_critic_through_the_help_loss():
     envs = fake_envs()
     data = batch()
     actor, qf1, expected_actor, _, _, _ = mh_setup(envs)
-    expected_for_me = mh_maddpg.expected_of(expected_actor(mh_maddpg.joint(data["observations"])))  # with graph
-    pi = actor(data["observations"])
-    q_own = qf1(mh_maddpg.joint(data["observations"]), mh_maddpg.joint_with_own(data["actions"], pi))
+    expected_for_me = mh_maddpg.expected_of(expected_actor(mh_maddpg.joint(data.observations)))  # with graph
+    pi = actor(data.observations)
+    q_own = qf1(mh_maddpg.joint(data.observations), mh_maddpg.joint_with_own(data.actions, pi))
     q_expected = qf1(
-        mh_maddpg.joint(data["observations"]).repeat(1, 2, 1),
-        mh_maddpg.joint_with_own(data["actions"].repeat(1, 2, 1), expected_for_me.flatten(1, 2)),
+        mh_maddpg.joint(data.observations).repeat(1, 2, 1),
+        mh_maddpg.joint_with_own(data.actions.repeat(1, 2, 1), expected_for_me.flatten(1, 2)),
     ).unflatten(1, (2, 7))
     loss, gate, _ = mh_maddpg.help_loss(pi, expected_for_me, q_own.detach(), q_expected, eta=0.05)
     assert gate.sum() > 0
@@ -107,8 +107,8 @@ def test_expected_action_loss_moves_only_mu_i():
     data = batch()
     actor, qf1, expected_actor, _, _, _ = mh_setup(envs)
     with torch.no_grad():
-        pi = actor(data["observations"])
-    joint_obs = mh_maddpg.joint(data["observations"])
+        pi = actor(data.observations)
+    joint_obs = mh_maddpg.joint(data.observations)
     expected_loss = -qf1(joint_obs, mh_maddpg.joint_with_expected(pi, expected_actor(joint_obs))).mean(1)
     expected_loss[1].backward()
     grad = expected_actor.fc1.weight.grad
@@ -125,7 +125,7 @@ def test_update_steps_mu_but_the_expected_loss_does_not_move_actor_or_critic():
     # the same update on the twin setup without the expected-action policy step
     actor, qf1, expected_actor, target_actor, qf1_target, (a_opt, q_opt, e_opt) = reference
     e_opt.step = lambda: None
-    mh_maddpg.update(data, actor, qf1, expected_actor, target_actor, qf1_target, a_opt, q_opt, e_opt, mh_args(beta=0.0))
+    mh_maddpg.update(data, actor, qf1, expected_actor, target_actor, qf1_target, a_opt, q_opt, e_opt, mh_args(beta=0.0), True)
     for moved, still in ((setup[0], reference[0]), (setup[1], reference[1])):
         for p, q in zip(moved.parameters(), still.parameters()):
             torch.testing.assert_close(p, q)
@@ -141,9 +141,7 @@ def test_alpha_is_beta_times_batch_mean_abs_q():
     setup = mh_setup(envs)
     actor, qf1 = setup[0], setup[1]
     with torch.no_grad():
-        q_own = qf1(
-            mh_maddpg.joint(data["observations"]), mh_maddpg.joint_with_own(data["actions"], actor(data["observations"]))
-        )
+        q_own = qf1(mh_maddpg.joint(data.observations), mh_maddpg.joint_with_own(data.actions, actor(data.observations)))
     logs = mh_update(data, setup, mh_args(beta=2.5))
     torch.testing.assert_close(logs["mh/alpha"], 2.5 * q_own.abs().mean(1))
     torch.testing.assert_close(logs["mh/actor_loss"], logs["losses/actor_loss"] + logs["mh/alpha"] * logs["mh/help_loss"])
@@ -170,7 +168,7 @@ def test_beta_zero_is_maddpg(global_reward):
     a_opt, q_opt = torch.optim.Adam(actor.parameters(), lr=1e-3), torch.optim.Adam(qf1.parameters(), lr=1e-3)
     for _ in range(3):
         mh_update(data, setup, mh_args(beta=0.0, global_reward=global_reward))
-        maddpg.update(data, actor, qf1, target_actor, qf1_target, a_opt, q_opt, mh_args(global_reward=global_reward))
+        maddpg.update(data, actor, qf1, target_actor, qf1_target, a_opt, q_opt, mh_args(global_reward=global_reward), True)
     for mh_net, net in zip(setup[:2] + setup[3:5], (actor, qf1, target_actor, qf1_target)):
         for p, q in zip(mh_net.parameters(), net.parameters()):
             torch.testing.assert_close(p, q)

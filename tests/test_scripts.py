@@ -11,12 +11,13 @@ import sys
 import pytest
 import torch
 import tyro
+from helpers import SCRIPTS
 
 import flocking_env
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-SCRIPTS = ["maddpg.py", "mh_maddpg.py", "matd3.py", "mh_matd3.py"]
 MH_SCRIPTS = [s for s in SCRIPTS if s.startswith("mh_")]
+TD3_SCRIPTS = [s for s in SCRIPTS if s.endswith("matd3.py")]
 TINY = [
     "--total-timesteps",
     "600",
@@ -100,6 +101,7 @@ BAD_ARGS = [
     ["--env-kwargs", '{"no_such_kwarg": 1}'],
     ["--n-agents", "1"],
     ["--gamma", "1.5"],
+    ["--policy-frequency", "0"],
     ["--eval-only"],
     ["--load-model", "does/not/exist.pt"],
 ]
@@ -144,8 +146,8 @@ def test_mutual_help_bad_arguments(script, bad):
     check_in_process(script, bad)
 
 
-@pytest.mark.parametrize("script", ["matd3.py", "mh_matd3.py"])
-@pytest.mark.parametrize("bad", [["--policy-frequency", "0"], ["--noise-clip", "-1"]], ids=lambda bad: " ".join(bad))
+@pytest.mark.parametrize("script", TD3_SCRIPTS)
+@pytest.mark.parametrize("bad", [["--noise-clip", "-1"], ["--policy-noise", "-0.1"]], ids=lambda bad: " ".join(bad))
 def test_td3_bad_arguments(script, bad):
     check_in_process(script, bad)
 
