@@ -43,8 +43,10 @@ move only every k-th update (TD3's delay, the default 1 is MADDPG's every update
 
 import json
 import os
+import pickle
 import random
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -79,7 +81,7 @@ class Args:
     capture_video: bool = False
     """whether to save a GIF of one evaluation episode at every evaluation (to `videos/{run_name}`)"""
     save_model: bool = False
-    """whether to save the actors and critics to `runs/{run_name}` at the end of training"""
+    """whether to save the networks to `runs/{run_name}` at the end of training (or when a non-finite loss stops it)"""
     load_model: str | None = None
     """path of a model saved by `--save-model`: its networks initialise this run"""
     eval_only: bool = False
@@ -175,7 +177,7 @@ def check_args(args):
     if args.n_agents is not None and args.env_id != flocking_env.ENV_ID:
         errors.append("--n-agents is for the flocking env; set other envs' agents in --env-kwargs")
     if errors:
-        sys.exit(f"{args.exp_name}.py: error: {errors[0]}")
+        sys.exit(f"{os.path.basename(__file__)}: error: {errors[0]}")
 
 
 def make_env(args, num_envs, seed, capture_video=False):
@@ -187,9 +189,11 @@ def make_env(args, num_envs, seed, capture_video=False):
     try:
         envs = flocking_env.make_vec_env(args.env_id, num_envs, seed, env_kwargs)
     except (ValueError, TypeError) as err:
-        sys.exit(f"{args.exp_name}.py: error: {err}")
+        sys.exit(f"{os.path.basename(__file__)}: error: {err}")
     if envs.n_agents < 2:
-        sys.exit(f"{args.exp_name}.py: error: mutual help needs at least 2 agents, {args.env_id} has {envs.n_agents}")
+        sys.exit(
+            f"{os.path.basename(__file__)}: error: mutual help needs at least 2 agents, {args.env_id} has {envs.n_agents}"
+        )
     return envs
 
 
@@ -352,6 +356,15 @@ class ReplayBuffer:
         )
 
 
+def check_finite(name, value):
+    """Raise FloatingPointError naming the quantity and the first agent whose entry of value (n_agents,) is not finite.
+    update() calls it on every loss before the optimizer step that would use it, so no NaN ever reaches the weights."""
+    finite = torch.isfinite(value)
+    if not finite.all():
+        agent = int((~finite).nonzero()[0, 0])
+        raise FloatingPointError(f"non-finite {name} of agent {agent} ({value[agent].item()})")
+
+
 def update(
     data,
     actor,
@@ -376,7 +389,8 @@ def update(
     if update_actor:
         # expected actions for every agent i from every mu_j, j != i
         with torch.no_grad():
-            expected_for_me = expected_of(expected_actor(joint(data.observations)))  # (n_agents, n_agents - 1, batch, act_dim)
+            # mu_j(o, i) for every agent i: (n_agents, n_agents - 1, batch, act_dim)
+            expected_for_me = expected_of(expected_actor(joint(data.observations)))
             # Q_i(o, a_i = mu_j(o, i)) for all n - 1 proposals in one critic call: the proposals are folded into the
             # batch axis, so the joint observations and the buffer actions are repeated once per proposal
             batch = data.actions.shape[1]
@@ -390,11 +404,13 @@ def update(
         pi = actor(data.observations)  # (n_agents, batch, act_dim)
         q_own = qf1(joint(data.observations), joint_with_own(data.actions, pi))  # (n_agents, batch)
         actor_loss = -q_own.mean(1)  # (n_agents,)
+        check_finite("losses/actor_loss", actor_loss)
         mh_help_loss, gate, distance = help_loss(
             pi, expected_for_me, q_own.detach(), q_expected, args.eta, not args.no_selectivity
         )
         alpha = args.beta * q_own.detach().abs().mean(1)  # (n_agents,)
         mh_actor_loss = alpha * mh_help_loss + (0 if args.no_marl else actor_loss)
+        check_finite("mh/actor_loss", mh_actor_loss)
         actor_optimizer.zero_grad()
         mh_actor_loss.sum().backward()
         actor_optimizer.step()
@@ -414,7 +430,9 @@ def update(
     qf1_a_values = qf1(joint(data.observations), joint(data.actions))
     qf2_a_values = qf2(joint(data.observations), joint(data.actions))
     qf1_loss = F.mse_loss(qf1_a_values, next_q_value, reduction="none").mean(1)  # (n_agents,)
+    check_finite("losses/qf1_loss", qf1_loss)  # a non-finite Q value or target makes its loss non-finite
     qf2_loss = F.mse_loss(qf2_a_values, next_q_value, reduction="none").mean(1)
+    check_finite("losses/qf2_loss", qf2_loss)
     qf_loss = qf1_loss + qf2_loss
     q_optimizer.zero_grad()
     qf_loss.sum().backward()
@@ -431,6 +449,7 @@ def update(
             pi = actor(data.observations)
         joint_observations = joint(data.observations)
         expected_loss = -qf1(joint_observations, joint_with_expected(pi, expected_actor(joint_observations))).mean(1)
+        check_finite("mh/expected_loss", expected_loss)
         expected_optimizer.zero_grad()
         expected_loss.sum().backward()
         expected_optimizer.step()
@@ -476,6 +495,66 @@ def evaluate(actor, envs, device, seed, capture_video=False):
     return returns.mean(), successes.mean(), frames
 
 
+def model_signature(args, envs):
+    """What a saved model is valid for: the script that wrote it, the env and its agents' sizes."""
+    return {
+        "algorithm": os.path.basename(__file__),
+        "env_id": args.env_id,
+        "n_agents": envs.n_agents,
+        "obs_dim": envs.obs_dim,
+        "act_dim": envs.act_dim,
+    }
+
+
+def save_checkpoint(path, networks, args, envs):
+    """Write the networks' weights and what they are valid for, atomically: to a temporary file in the same folder,
+    renamed over path once complete, so an interrupted save never leaves a half-written model where a good one was."""
+    checkpoint = {"signature": model_signature(args, envs), "args": vars(args)}
+    checkpoint |= {name: network.state_dict() for name, network in networks.items()}
+    fd, tmp_path = tempfile.mkstemp(dir=os.path.dirname(path) or ".", prefix=".saving-", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(checkpoint, f)
+        os.replace(tmp_path, path)
+    except BaseException:
+        os.unlink(tmp_path)
+        raise
+
+
+def load_checkpoint(path, networks, args, envs, device):
+    """Load a model written by save_checkpoint into networks, or exit with one line saying what is wrong with the file.
+    torch.load keeps weights_only=True: a file that would need arbitrary code unpickled is refused, never run."""
+
+    def fail(reason):
+        sys.exit(f"{os.path.basename(__file__)}: error: --load-model {path}: {reason}")
+
+    with open(path, "rb") as f:
+        head = f.read(4)
+    if not head:
+        fail("the file is empty")
+    try:
+        checkpoint = torch.load(path, map_location=device, weights_only=True)
+    except pickle.UnpicklingError as err:
+        if "weights_only" in str(err) or "Weights only" in str(err):
+            fail("it holds objects other than weights and plain values; refusing to unpickle them")
+        fail("not a torch model file")
+    except Exception:  # torch raises RuntimeError, EOFError, ValueError, ... on damaged archives
+        fail("truncated or corrupt (not a complete torch archive)" if head == b"PK\x03\x04" else "not a torch model file")
+    if not isinstance(checkpoint, dict) or not isinstance(checkpoint.get("signature"), dict):
+        fail("not a model saved by --save-model")
+    saved, wanted = checkpoint["signature"], model_signature(args, envs)
+    if saved.get("algorithm") != wanted["algorithm"]:
+        fail(f"saved by {saved.get('algorithm')}, not by {wanted['algorithm']}")
+    if saved != wanted:
+        describe = "{env_id} with {n_agents} agents (obs_dim {obs_dim}, act_dim {act_dim})".format
+        fail(f"saved for {describe(**saved)}, but this run has {describe(**wanted)}")
+    try:
+        for name, network in networks.items():
+            network.load_state_dict(checkpoint[name])
+    except (KeyError, RuntimeError) as err:
+        fail(f"its weights do not fit this script's networks ({type(err).__name__}: {str(err).splitlines()[0]})")
+
+
 if __name__ == "__main__":
     args = tyro.cli(Args)
     check_args(args)
@@ -499,15 +578,14 @@ if __name__ == "__main__":
     qf1 = QNetwork(envs).to(device)
     qf2 = QNetwork(envs).to(device)
     expected_actor = ExpectedActor(envs).to(device)
+    networks = {  # what --save-model writes and --load-model reads
+        "actor": actor,
+        "qf1": qf1,
+        "qf2": qf2,
+        "expected_actor": expected_actor,
+    }
     if args.load_model is not None:
-        checkpoint = torch.load(args.load_model, map_location=device)
-        try:
-            actor.load_state_dict(checkpoint["actor"])
-            qf1.load_state_dict(checkpoint["qf1"])
-            qf2.load_state_dict(checkpoint["qf2"])
-            expected_actor.load_state_dict(checkpoint["expected_actor"])
-        except (KeyError, RuntimeError):
-            sys.exit(f"{args.exp_name}.py: error: {args.load_model} was not saved by {args.exp_name}.py for this environment")
+        load_checkpoint(args.load_model, networks, args, envs, device)
     target_actor = Actor(envs).to(device)
     qf1_target = QNetwork(envs).to(device)
     qf2_target = QNetwork(envs).to(device)
@@ -543,6 +621,7 @@ if __name__ == "__main__":
         "|param|value|\n|-|-|\n%s" % ("\n".join([f"|{key}|{value}|" for key, value in vars(args).items()])),
     )
 
+    model_path = f"runs/{run_name}/{args.exp_name}.cleanrl_model"
     rb = ReplayBuffer(args.buffer_size, envs, device, args.seed)
     action_low, action_high = envs.action_low, envs.action_high  # (n_agents, act_dim)
     start_time = time.time()
@@ -581,21 +660,31 @@ if __name__ == "__main__":
         if global_step > args.learning_starts:
             data = rb.sample(args.batch_size)
             update_actor = iteration % args.policy_frequency == 0
-            logs = update(
-                data,
-                actor,
-                qf1,
-                qf2,
-                expected_actor,
-                target_actor,
-                qf1_target,
-                qf2_target,
-                actor_optimizer,
-                q_optimizer,
-                expected_optimizer,
-                args,
-                update_actor,
-            )
+            try:
+                logs = update(
+                    data,
+                    actor,
+                    qf1,
+                    qf2,
+                    expected_actor,
+                    target_actor,
+                    qf1_target,
+                    qf2_target,
+                    actor_optimizer,
+                    q_optimizer,
+                    expected_optimizer,
+                    args,
+                    update_actor,
+                )
+            except FloatingPointError as err:  # stop at once; the weights are still those of the last finite update
+                writer.close()
+                saved = ""
+                if args.save_model:
+                    save_checkpoint(model_path, networks, args, envs)
+                    saved = f", the last finite weights saved to {model_path}"
+                sys.exit(
+                    f"{os.path.basename(__file__)}: error: {err} at global_step {global_step}: stopped (logs flushed{saved})"
+                )
             if iteration % 100 == 0:
                 for tag, value in logs.items():
                     writer.add_scalar(tag, value.mean().item(), global_step)
@@ -613,17 +702,7 @@ if __name__ == "__main__":
                 flocking_env.save_video(frames, f"videos/{run_name}/eval_{global_step}.gif")
 
     if args.save_model:
-        model_path = f"runs/{run_name}/{args.exp_name}.cleanrl_model"
-        torch.save(
-            {
-                "actor": actor.state_dict(),
-                "qf1": qf1.state_dict(),
-                "qf2": qf2.state_dict(),
-                "expected_actor": expected_actor.state_dict(),
-                "args": vars(args),
-            },
-            model_path,
-        )
+        save_checkpoint(model_path, networks, args, envs)
         print(f"model saved to {model_path}")
 
     writer.close()

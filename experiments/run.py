@@ -6,6 +6,8 @@ Each run is `python SCRIPT --seed S --no-cuda [extra args]` in `OUT/`, so its Te
 its console output in `OUT/logs/SCRIPT-NAME__S.log`, whose first lines are the command and the git commit it ran at
 ("+dirty" when the work tree had uncommitted changes). A script may carry its own flags after a colon, quoted:
 "mh_maddpg.py:--no-selectivity --exp-name mh_maddpg_no_selectivity". With --workers 2 each run gets one thread.
+A run that exits non-zero is reported with the last line of its log; the other runs go on, and the runner's own exit
+code is the largest of theirs.
 Then `python experiments/plot.py OUT` draws the curves and prints the final-performance table.
 """
 
@@ -46,7 +48,12 @@ def launch(script_spec, seed, out, extra, threads):
         code = subprocess.call(
             cmd, cwd=out, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": str(threads)}
         )
-    print(f"{name} seed {seed}: exit {code} after {time.time() - start:.0f} s -> {log_path}", flush=True)
+    report = f"{name} seed {seed}: exit {code} after {time.time() - start:.0f} s -> {log_path}"
+    if code != 0:  # say why, and let the other runs go on
+        with open(log_path) as log:
+            lines = [line.strip() for line in log if line.strip()]
+        report += f"\n    FAILED, its log ends: {lines[-1] if lines else '(empty)'}"
+    print(report, flush=True)
     return code
 
 

@@ -1,0 +1,184 @@
+"""Bad files and bad numbers, for every algorithm script: --load-model on a damaged or foreign file exits with one
+line naming the file and the fault, --save-model writes atomically, and a non-finite loss stops the run at once with
+one line (step, agent, quantity) after flushing the logs, keeping the last finite weights."""
+
+import io
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+import tyro
+from helpers import ROOT, SCRIPTS, Learner, batch, fake_envs
+from test_maddpg import base_args
+from test_scripts import TINY, eval_lines, run
+
+
+def script_parts(script, argv=()):
+    """A script's module, parsed args, envs and networks dict, built as its main block builds them."""
+    module = __import__(script[: -len(".py")])
+    args = tyro.cli(module.Args, args=["--no-cuda", *argv])
+    envs = module.make_env(args, 1, 0)
+    learner = Learner(module, envs)
+    networks = {name: net for name, net in learner.networks().items() if "target" not in name}
+    return module, args, envs, networks
+
+
+def load_error(script, path, argv=()):
+    """The one-line message with which load_checkpoint exits on path."""
+    module, args, envs, networks = script_parts(script, argv)
+    with pytest.raises(SystemExit) as exit_info:
+        module.load_checkpoint(str(path), networks, args, envs, torch.device("cpu"))
+    message = exit_info.value.code
+    assert isinstance(message, str) and "\n" not in message, message
+    assert message.startswith(f"{script}: error: --load-model {path}: "), message
+    return message
+
+
+class NotWeights:
+    """Anything torch.load(weights_only=True) must refuse to unpickle."""
+
+
+@pytest.fixture(scope="module")
+def saved_models(tmp_path_factory):
+    """A good model of every script (4 flocking agents), saved in-process."""
+    folder = tmp_path_factory.mktemp("models")
+    paths = {}
+    for script in SCRIPTS:
+        module, args, envs, networks = script_parts(script)
+        paths[script] = folder / f"{script}.cleanrl_model"
+        module.save_checkpoint(str(paths[script]), networks, args, envs)
+    return paths
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_load_model_refuses_bad_files_with_one_line(script, saved_models, tmp_path):
+    good = saved_models[script].read_bytes()
+    cases = {
+        "empty": (b"", "empty"),
+        "truncated": (good[: len(good) // 2], "truncated or corrupt"),
+        "text": (b"these are not the weights you are looking for\n" * 20, "not a torch model file"),
+        "tensor": (None, "not a model saved by --save-model"),
+        "code": (None, "refusing to unpickle"),
+    }
+    for name, (content, reason) in cases.items():
+        path = tmp_path / f"{name}.cleanrl_model"
+        if name == "tensor":
+            torch.save(torch.zeros(3), path)
+        elif name == "code":
+            torch.save({"signature": {}, "actor": NotWeights()}, path)
+        else:
+            path.write_bytes(content)
+        assert reason in load_error(script, path), name
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_load_model_refuses_another_script_or_environment(script, saved_models):
+    other = next(s for s in SCRIPTS if s != script)
+    assert f"saved by {other}, not by {script}" in load_error(script, saved_models[other])
+    message = load_error(script, saved_models[script], ["--n-agents", "3"])
+    assert "saved for flocking_v0 with 4 agents" in message and "this run has flocking_v0 with 3 agents" in message
+    kwargs = json.dumps({"continuous_actions": True, "N": 4})
+    message = load_error(script, saved_models[script], ["--env-id", "mpe2.simple_spread_v3", "--env-kwargs", kwargs])
+    assert "this run has mpe2.simple_spread_v3" in message
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_a_good_model_loads_into_fresh_networks(script, saved_models):
+    module, args, envs, networks = script_parts(script)
+    for network in networks.values():
+        for p in network.parameters():
+            p.data.zero_()
+    module.load_checkpoint(str(saved_models[script]), networks, args, envs, torch.device("cpu"))
+    saved = torch.load(saved_models[script])
+    for name, network in networks.items():
+        for key, tensor in network.state_dict().items():
+            assert torch.equal(tensor, saved[name][key]), (name, key)
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_save_is_atomic(script, saved_models, tmp_path, monkeypatch):
+    module, args, envs, networks = script_parts(script)
+    path = tmp_path / "model.cleanrl_model"
+    path.write_bytes(saved_models[script].read_bytes())
+    before = path.read_bytes()
+
+    real_save = torch.save
+
+    def interrupted_save(obj, f):
+        buffer = io.BytesIO()
+        real_save(obj, buffer)
+        f.write(buffer.getvalue()[:100])  # half-written, then the process is interrupted
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(module.torch, "save", interrupted_save)
+    with pytest.raises(KeyboardInterrupt):
+        module.save_checkpoint(str(path), networks, args, envs)
+    assert path.read_bytes() == before  # the good model is untouched
+    assert os.listdir(tmp_path) == ["model.cleanrl_model"]  # and no temporary file is left behind
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_a_damaged_model_through_the_command_line(script, saved_models, tmp_path):
+    broken = tmp_path / "broken.model"
+    broken.write_bytes(saved_models[script].read_bytes()[:-200])
+    result = run(script, "--eval-only", "--load-model", str(broken), "--no-cuda", cwd=tmp_path, timeout=120)
+    assert result.returncode == 1 and "Traceback" not in result.stderr, result.stderr
+    (line,) = result.stderr.strip().splitlines()
+    assert str(broken) in line and "truncated or corrupt" in line
+
+
+@pytest.mark.parametrize("module_name", [s[: -len(".py")] for s in SCRIPTS])
+def test_a_nan_reward_stops_the_update_before_any_step(module_name):
+    learner = Learner(__import__(module_name), fake_envs())
+    data = batch()
+    rewards = data.rewards.clone()
+    rewards[1, 3] = float("nan")
+    before = {name: [p.clone() for p in net.parameters()] for name, net in learner.networks().items()}
+    with pytest.raises(FloatingPointError, match=r"non-finite losses/qf1_loss of agent 1 \(nan\)"):
+        learner.update(data._replace(rewards=rewards), base_args(), update_actor=True)
+    for name, net in learner.networks().items():
+        assert all(torch.isfinite(p).all() for p in net.parameters()), name
+        if "actor" not in name:  # the actors may have stepped on their finite loss; nothing else has
+            assert all(torch.equal(p, q) for p, q in zip(before[name], net.parameters())), name
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_a_nan_reward_stops_the_run_with_one_line(script, tmp_path):
+    env = {**os.environ, "PYTHONPATH": os.path.join(ROOT, "tests"), "OMP_NUM_THREADS": "1"}
+    argv = [*TINY, "--env-id", "nan_reward_env", "--env-kwargs", json.dumps({"nan_after": 30}), "--save-model"]
+    result = subprocess.run(
+        [sys.executable, os.path.join(ROOT, script), *argv], cwd=tmp_path, capture_output=True, text=True, env=env, timeout=300
+    )
+    assert result.returncode == 1 and "Traceback" not in result.stderr, result.stderr
+    (line,) = result.stderr.strip().splitlines()
+    assert "non-finite losses/" in line and "of agent" in line and "at global_step" in line and "logs flushed" in line
+    assert eval_lines(result.stdout) == []  # NaN rewards from step 120 on: stopped at the first update, before step 300
+    (run_dir,) = (tmp_path / "runs").iterdir()
+    assert any(name.startswith("events.out.tfevents") for name in os.listdir(run_dir))
+    (model,) = run_dir.glob("*.cleanrl_model")
+    assert str(model.relative_to(tmp_path)) in line
+    saved = torch.load(model)
+    assert saved["signature"]["algorithm"] == script
+    for name, state in saved.items():
+        if isinstance(state, dict) and name not in ("signature", "args"):
+            assert all(torch.isfinite(t).all() for t in state.values()), name
+
+
+def test_the_runner_reports_a_failed_run_and_goes_on(tmp_path):
+    out = tmp_path / "out"
+    cmd = [
+        sys.executable,
+        os.path.join(ROOT, "experiments", "run.py"),
+        "--scripts",
+        "maddpg.py",
+        "maddpg.py:--gamma 2 --exp-name bad",
+    ]
+    cmd += ["--seeds", "1", "--workers", "1", "--out", str(out), "--", *[a for a in TINY if a != "--no-cuda"]]
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 1
+    assert "FAILED, its log ends: maddpg.py: error: --gamma must be in [0, 1], got 2.0" in result.stdout
+    good = (out / "logs" / "maddpg__1.log").read_text()
+    assert len(eval_lines(good)) == 2 and "# git commit " in good
