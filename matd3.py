@@ -273,12 +273,14 @@ class ReplayBuffer:
 
 
 def check_finite(name, value):
-    """Raise FloatingPointError naming the quantity and the first agent whose entry of value (n_agents,) is not finite.
-    update() calls it on every loss before the optimizer step that would use it, so no NaN ever reaches the weights."""
+    """Raise FloatingPointError naming the quantity and the first agent whose entry of value (n_agents,) is not finite
+    (a single entry is a quantity shared by all agents). update() calls it on every loss before the optimizer step
+    that would use it, so no NaN ever reaches the weights."""
     finite = torch.isfinite(value)
     if not finite.all():
         agent = int((~finite).nonzero()[0, 0])
-        raise FloatingPointError(f"non-finite {name} of agent {agent} ({value[agent].item()})")
+        whose = f"of agent {agent}" if len(value) > 1 else "(shared by all agents)"
+        raise FloatingPointError(f"non-finite {name} {whose} ({value[agent].item()})")
 
 
 def update(

@@ -15,9 +15,21 @@ ROOT = Path(__file__).resolve().parent.parent
 SCRIPTS = sorted(p.name for p in ROOT.glob("*.py") if p.name != "flocking_env.py")  # every algorithm script
 MODULES = [s[: -len(".py")] for s in SCRIPTS]
 
-# update() arguments by name: the network class each learnable one is, and what each optimizer steps
-NETWORKS = {"actor": "Actor", "qf1": "QNetwork", "qf2": "QNetwork", "expected_actor": "ExpectedActor"}
-OPTIMIZERS = {"actor_optimizer": ("actor",), "q_optimizer": ("qf1", "qf2"), "expected_optimizer": ("expected_actor",)}
+# update() arguments by name: the network class each learnable one is (the first one the script has), and what each
+# optimizer steps
+NETWORKS = {
+    "actor": ("Actor",),
+    "qf1": ("GlobalQNetwork", "QNetwork"),  # de_*.py: qf1 (and qf2) is the one global critic
+    "qf2": ("GlobalQNetwork", "QNetwork"),
+    "qf1_local": ("LocalQNetwork",),
+    "qf2_local": ("LocalQNetwork",),
+    "expected_actor": ("ExpectedActor",),
+}
+OPTIMIZERS = {
+    "actor_optimizer": ("actor",),
+    "q_optimizer": ("qf1", "qf2", "qf1_local", "qf2_local"),
+    "expected_optimizer": ("expected_actor",),
+}
 
 
 def fake_envs(n=3, obs_dim=5, act_dim=2):
@@ -51,7 +63,11 @@ class Learner:
         self.module = module
         self.names = [p for p in inspect.signature(module.update).parameters if p not in ("data", "args", "update_actor")]
         torch.manual_seed(seed)
-        self.parts = {name: getattr(module, NETWORKS[name])(envs) for name in self.names if name in NETWORKS}
+        self.parts = {}
+        for name in self.names:
+            if name in NETWORKS:
+                cls = next(getattr(module, c) for c in NETWORKS[name] if hasattr(module, c))
+                self.parts[name] = cls(envs)
         for name in self.names:
             if name.startswith("target_") or name.endswith("_target"):
                 self.parts[name] = copy.deepcopy(self.parts[name.removeprefix("target_").removesuffix("_target")])

@@ -137,7 +137,8 @@ def test_a_nan_reward_stops_the_update_before_any_step(module_name):
     rewards = data.rewards.clone()
     rewards[1, 3] = float("nan")
     before = {name: [p.clone() for p in net.parameters()] for name, net in learner.networks().items()}
-    with pytest.raises(FloatingPointError, match=r"non-finite losses/qf1_loss of agent 1 \(nan\)"):
+    # agent 1's critic loss, or the loss of a critic all agents share (de_*.py's global critic)
+    with pytest.raises(FloatingPointError, match=r"non-finite losses/qf1_loss (of agent 1|\(shared by all agents\)) \(nan\)"):
         learner.update(data._replace(rewards=rewards), base_args(), update_actor=True)
     for name, net in learner.networks().items():
         assert all(torch.isfinite(p).all() for p in net.parameters()), name
@@ -154,7 +155,8 @@ def test_a_nan_reward_stops_the_run_with_one_line(script, tmp_path):
     )
     assert result.returncode == 1 and "Traceback" not in result.stderr, result.stderr
     (line,) = result.stderr.strip().splitlines()
-    assert "non-finite losses/" in line and "of agent" in line and "at global_step" in line and "logs flushed" in line
+    assert "non-finite losses/" in line and "at global_step" in line and "logs flushed" in line
+    assert "of agent" in line or "(shared by all agents)" in line  # de_*.py: the global critic's loss
     assert eval_lines(result.stdout) == []  # NaN rewards from step 120 on: stopped at the first update, before step 300
     (run_dir,) = (tmp_path / "runs").iterdir()
     assert any(name.startswith("events.out.tfevents") for name in os.listdir(run_dir))

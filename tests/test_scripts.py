@@ -17,7 +17,7 @@ import flocking_env
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 MH_SCRIPTS = [s for s in SCRIPTS if s.startswith("mh_")]
-TD3_SCRIPTS = [s for s in SCRIPTS if s.endswith("matd3.py")]
+TD3_SCRIPTS = [s for s in SCRIPTS if s.endswith("matd3.py") or s.startswith("de_")]  # the scripts with TD3's noise
 TINY = [
     "--total-timesteps",
     "600",
@@ -150,6 +150,11 @@ def test_mutual_help_bad_arguments(script, bad):
 @pytest.mark.parametrize("bad", [["--noise-clip", "-1"], ["--policy-noise", "-0.1"]], ids=lambda bad: " ".join(bad))
 def test_td3_bad_arguments(script, bad):
     check_in_process(script, bad)
+
+
+@pytest.mark.parametrize("script", [s for s in SCRIPTS if s.startswith("de_")])
+def test_de_refuses_global_reward(script):
+    check_in_process(script, ["--global-reward"])
 
 
 @pytest.mark.parametrize("script", MH_SCRIPTS)
