@@ -423,6 +423,10 @@ class FlockingVecEnv:
         self.agents = [f"agent_{i}" for i in range(self.n_agents)]
         self.obs_dims, self.act_dims = [config.obs_dim] * self.n_agents, [2] * self.n_agents
         self.obs_dim, self.act_dim = config.obs_dim, 2
+        # where each other agent's entries sit in an observation: row m = the columns of the m-th other agent (the
+        # others in index order, skipping the observer), so a script can re-order them (seac_*.py swaps agents)
+        per_other = (config.obs_dim - 4) // (self.n_agents - 1)
+        self.others_columns = 4 + np.arange((self.n_agents - 1) * per_other).reshape(self.n_agents - 1, per_other)
         self.action_low = -np.ones((self.n_agents, 2), dtype=np.float32)
         self.action_high = np.ones((self.n_agents, 2), dtype=np.float32)
         self.tracker = _EpisodeTracker(num_envs, self.n_agents)
@@ -477,6 +481,7 @@ class PettingZooVecEnv:
         self.obs_dims = [first.observation_space(a).shape[0] for a in self.agents]
         self.act_dims = [first.action_space(a).shape[0] for a in self.agents]
         self.obs_dim, self.act_dim = max(self.obs_dims), max(self.act_dims)
+        self.others_columns = None  # the observation layout of an arbitrary env is unknown
         self.action_low = np.zeros((self.n_agents, self.act_dim), dtype=np.float32)
         self.action_high = np.zeros((self.n_agents, self.act_dim), dtype=np.float32)
         for k, a in enumerate(self.agents):

@@ -40,6 +40,7 @@ def fake_envs(n=3, obs_dim=5, act_dim=2):
         act_dim=act_dim,
         action_low=-np.ones((n, act_dim), np.float32),
         action_high=np.ones((n, act_dim), np.float32),
+        others_columns=None,
     )
 
 
@@ -71,6 +72,8 @@ class Learner:
         for name in self.names:
             if name.startswith("target_") or name.endswith("_target"):
                 self.parts[name] = copy.deepcopy(self.parts[name.removeprefix("target_").removesuffix("_target")])
+        if "swaps" in self.names:  # seac_*.py
+            self.parts["swaps"] = module.swap_index(envs, "cpu")
         for name in self.names:
             if name in OPTIMIZERS:
                 params = [p for net in OPTIMIZERS[name] if net in self.parts for p in self.parts[net].parameters()]

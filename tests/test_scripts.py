@@ -152,6 +152,18 @@ def test_td3_bad_arguments(script, bad):
     check_in_process(script, bad)
 
 
+SEAC_BAD_ARGS = [
+    ["--seac-lambda", "-1"],
+    ["--env-id", "mpe2.simple_speaker_listener_v4", "--env-kwargs", '{"continuous_actions": true}'],  # unlike agents
+]
+
+
+@pytest.mark.parametrize("script", [s for s in SCRIPTS if s.startswith("seac_")])
+@pytest.mark.parametrize("bad", SEAC_BAD_ARGS, ids=lambda bad: " ".join(bad))
+def test_seac_bad_arguments(script, bad):
+    check_in_process(script, bad)
+
+
 @pytest.mark.parametrize("script", [s for s in SCRIPTS if s.startswith("de_")])
 def test_de_refuses_global_reward(script):
     check_in_process(script, ["--global-reward"])

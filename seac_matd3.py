@@ -1,0 +1,731 @@
+# docs and experiment results: docs/seac_maddpg.md
+"""SEAC-MATD3: Shared Experience Actor-Critic (Christianos, Schafer, Albrecht, NeurIPS 2020) moved onto MATD3;
+`diff matd3.py seac_matd3.py` is exactly the sharing.
+
+For agent i and every other agent k, sigma_ik swaps slots i and k of the joint tuple (o, a, o'), so that agent k's
+experience appears in agent i's place (in the flocking env each observation's list of the other agents is re-ordered
+too, so the swapped observation is exactly what agent i would observe in agent k's place); sum_k runs over k != i:
+    critic: MSE(Q_i(o, a), y_i) + lambda * sum_k MSE(Q_i(sigma o, sigma a), r_k + gamma (1 - term_k) Q'_i(sigma o', a~'))
+            a~'_s = pi'_s((sigma o')_s) for every slot s: each agent acts by its own target policy in the swapped world
+    actor:  -Q_i(o, a | a_i = pi_i(o_i)) - lambda * sum_k Q_i(sigma o, sigma a | slot i = pi_i((sigma o)_i))
+With deterministic policies there is no importance ratio (as SEAC's off-policy sibling SEQL). `--seac-lambda`
+(default 1, SEAC's seac_coef) weighs the shared terms; 0 gives exactly matd3.py's update. Agents must share their
+observation and action spaces (refused otherwise). The sharing is gathered for the whole minibatch at once: the n - 1
+swapped copies are folded into the batch axis, no Python loop over agent pairs. On MATD3 both critics learn the shared
+experience (min of the twin targets, smoothed swapped target actions) and the actors use Q^1.
+
+MATD3 (Ackermann et al. 2019): maddpg.py with TD3's three changes; `diff maddpg.py matd3.py` is exactly them.
+
+- twin critics Q_i^1, Q_i^2 and the min target y_i = r_i + gamma (1 - terminated_i) min(Q'^1_i, Q'^2_i)(o', a~'),
+- target policy smoothing for every agent j: a~'_j = clip(pi'_j(o'_j) + clip(N(0, policy_noise), -noise_clip,
+  noise_clip), low, high) (noise in units of half the action range),
+- delayed actor and target updates: `--policy-frequency` defaults to 2 (maddpg.py has the same flag at 1, no
+  delay); the actors ascend Q^1.
+`--global-reward` gives MATD3-GR.
+
+MADDPG (Lowe et al. 2017) with local rewards is the base:
+
+Per agent i: a decentralized tanh actor pi_i(o_i) and a centralized critic Q_i(o, a_1..a_n) with target copies.
+    critic (eq. 1-2): (Q_i(o, a) - y_i)^2,  y_i = r_i + gamma (1 - terminated_i) Q'_i(o', pi'_1(o'_1)..pi'_n(o'_n))
+    actor  (eq. 3):   -Q_i(o, a_1..pi_i(o_i)..a_n), the other agents' actions from the replay buffer
+Truncation (time limit) is not termination: the target bootstraps through it. `--global-reward` trains every critic
+on r_g = sum_j r_j (the paper's MADDPG-GR baseline).
+
+The n agents' networks are held as stacked weights (one batched matmul per layer for all agents), and every agent's
+critic input is built for the whole minibatch at once, so a training update has no Python loop over agents.
+All agents share one minibatch per update (as in the original MADDPG code). Each update follows the paper's
+Algorithm 1: actors, then critics, then soft target updates; with `--policy-frequency k` the actors and the targets
+move only every k-th update (TD3's delay, the default 1 is MADDPG's every update).
+`global_step` counts environment transitions: each vector step adds num_envs of them and makes one update
+(`--num-envs 4` takes 4x fewer updates per transition than `--num-envs 1`).
+"""
+
+import json
+import os
+import pickle
+import random
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+import torch.optim as optim
+import tyro
+from torch.utils.tensorboard import SummaryWriter
+
+import flocking_env
+
+
+@dataclass
+class Args:
+    exp_name: str = os.path.basename(__file__)[: -len(".py")]
+    """the name of this experiment"""
+    seed: int = 1
+    """seed of the experiment"""
+    torch_deterministic: bool = True
+    """if toggled, `torch.backends.cudnn.deterministic=True`"""
+    cuda: bool = True
+    """if toggled, cuda will be enabled when available"""
+    track: bool = False
+    """if toggled, this experiment will be tracked with Weights and Biases (works offline with WANDB_MODE=offline)"""
+    wandb_project_name: str = "mh-marl"
+    """the wandb's project name"""
+    wandb_entity: str | None = None
+    """the entity (team) of wandb's project"""
+    capture_video: bool = False
+    """whether to save a GIF of one evaluation episode at every evaluation (to `videos/{run_name}`)"""
+    save_model: bool = False
+    """whether to save the networks to `runs/{run_name}` at the end of training (or when a non-finite loss stops it)"""
+    load_model: str | None = None
+    """path of a model saved by `--save-model`: its networks initialise this run"""
+    eval_only: bool = False
+    """with `--load-model`: only evaluate the loaded actors (and render them with `--capture-video`), no training"""
+
+    # Algorithm specific arguments
+    env_id: str = flocking_env.ENV_ID
+    """the environment: flocking_v0, or the module path of a PettingZoo parallel env with Box spaces"""
+    env_kwargs: str = "{}"
+    """a JSON dict of keyword arguments for the environment, e.g. '{"continuous_actions": true}'"""
+    n_agents: int | None = None
+    """number of agents of the flocking env (default 4); other envs take theirs from --env-kwargs"""
+    total_timesteps: int = 300_000
+    """total environment transitions of the experiment (summed over the num_envs environments)"""
+    actor_learning_rate: float = 1e-3
+    """the learning rate of the actors' optimizer"""
+    critic_learning_rate: float = 1e-3
+    """the learning rate of the critics' optimizer"""
+    num_envs: int = 4
+    """the number of parallel environments; each vector step adds num_envs transitions and makes one update"""
+    buffer_size: int = int(1e6)
+    """the replay memory buffer size (transitions)"""
+    gamma: float = 0.95
+    """the discount factor gamma"""
+    tau: float = 0.01
+    """target smoothing coefficient"""
+    batch_size: int = 256
+    """the batch size of samples from the replay memory"""
+    exploration_noise: float = 0.1
+    """the scale of the Gaussian exploration noise (times half the action range)"""
+    policy_noise: float = 0.2
+    """the scale of policy noise (target policy smoothing)"""
+    noise_clip: float = 0.5
+    """noise clip parameter of the Target Policy Smoothing Regularization"""
+    policy_frequency: int = 2
+    """the frequency (in updates) of training the actors and updating the targets; 1 = every update, as MADDPG"""
+    learning_starts: int = 5_000
+    """timestep to start learning (uniform random actions before it)"""
+    global_reward: bool = False
+    """if toggled, every critic learns from the sum of all agents' rewards (MADDPG-GR)"""
+    eval_frequency: int = 10_000
+    """environment transitions between evaluations"""
+    eval_episodes: int = 32
+    """number of evaluation episodes (run in parallel, without exploration noise)"""
+    seac_lambda: float = 1.0
+    """lambda of SEAC: the weight of the other agents' experience in each agent's critic and actor losses (0: the parent)"""
+
+
+def check_args(args):
+    """Exit with a one-line message on a bad argument."""
+    positive = ["batch_size", "buffer_size", "num_envs", "eval_frequency", "eval_episodes", "policy_frequency"]
+    positive += ["actor_learning_rate", "critic_learning_rate"]
+    errors = [
+        f"--{name.replace('_', '-')} must be > 0, got {getattr(args, name)}"
+        for name in positive
+        if not getattr(args, name) > 0
+    ]
+    if not args.eval_only and not args.total_timesteps >= args.num_envs:
+        errors.append(f"--total-timesteps must be >= --num-envs ({args.num_envs}), got {args.total_timesteps}")
+    if args.learning_starts < 0:
+        errors.append(f"--learning-starts must be >= 0, got {args.learning_starts}")
+    if args.batch_size > args.buffer_size:
+        errors.append(f"--batch-size ({args.batch_size}) must not exceed --buffer-size ({args.buffer_size})")
+    if not 0 <= args.gamma <= 1:
+        errors.append(f"--gamma must be in [0, 1], got {args.gamma}")
+    if not 0 < args.tau <= 1:
+        errors.append(f"--tau must be in (0, 1], got {args.tau}")
+    if args.seac_lambda < 0:
+        errors.append(f"--seac-lambda must be >= 0, got {args.seac_lambda}")
+    if args.exploration_noise < 0:
+        errors.append(f"--exploration-noise must be >= 0, got {args.exploration_noise}")
+    if args.policy_noise < 0 or args.noise_clip < 0:
+        errors.append(f"--policy-noise and --noise-clip must be >= 0, got {args.policy_noise}, {args.noise_clip}")
+    if args.eval_only and args.load_model is None:
+        errors.append("--eval-only needs --load-model PATH")
+    if args.load_model is not None and not os.path.isfile(args.load_model):
+        errors.append(f"--load-model: no such file {args.load_model}")
+    try:
+        env_kwargs = json.loads(args.env_kwargs)
+    except json.JSONDecodeError as err:
+        env_kwargs = None
+        errors.append(f"--env-kwargs is not valid JSON ({err.msg}): {args.env_kwargs}")
+    if env_kwargs is not None and not isinstance(env_kwargs, dict):
+        errors.append(f"--env-kwargs must be a JSON dict, got {args.env_kwargs}")
+    if args.n_agents is not None and args.env_id != flocking_env.ENV_ID:
+        errors.append("--n-agents is for the flocking env; set other envs' agents in --env-kwargs")
+    if errors:
+        sys.exit(f"{os.path.basename(__file__)}: error: {errors[0]}")
+
+
+def make_env(args, num_envs, seed, capture_video=False):
+    env_kwargs = json.loads(args.env_kwargs)
+    if args.n_agents is not None:
+        env_kwargs["n_agents"] = args.n_agents
+    if capture_video:
+        env_kwargs["render_mode"] = "rgb_array"
+    try:
+        envs = flocking_env.make_vec_env(args.env_id, num_envs, seed, env_kwargs)
+    except (ValueError, TypeError) as err:
+        sys.exit(f"{os.path.basename(__file__)}: error: {err}")
+    same = len(set(envs.obs_dims)) == 1 and len(set(envs.act_dims)) == 1
+    same = same and (envs.action_low == envs.action_low[0]).all() and (envs.action_high == envs.action_high[0]).all()
+    if not same:
+        sys.exit(
+            f"{os.path.basename(__file__)}: error: shared experience needs agents with identical observation and action "
+            f"spaces; {args.env_id} has observation sizes {envs.obs_dims} and action sizes {envs.act_dims} (or other bounds)"
+        )
+    return envs
+
+
+class StackedLinear(nn.Module):
+    """n independent linear layers applied in one batched matmul: (n, batch, in) -> (n, batch, out)."""
+
+    def __init__(self, n, in_features, out_features):
+        super().__init__()
+        bound = 1 / np.sqrt(in_features)  # nn.Linear's default initialisation, per agent
+        self.weight = nn.Parameter(torch.empty(n, in_features, out_features).uniform_(-bound, bound))
+        self.bias = nn.Parameter(torch.empty(n, 1, out_features).uniform_(-bound, bound))
+
+    def forward(self, x):
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class QNetwork(nn.Module):
+    """The n centralized critics: each agent's joint (observation, action) input (n, B, in) -> Q values (n, B)."""
+
+    def __init__(self, envs):
+        super().__init__()
+        n = envs.n_agents
+        self.fc1 = StackedLinear(n, n * (envs.obs_dim + envs.act_dim), 64)
+        self.fc2 = StackedLinear(n, 64, 64)
+        self.fc3 = StackedLinear(n, 64, 1)
+
+    def forward(self, x, a):
+        x = torch.cat([x, a], -1)
+        x = F.relu(self.fc1(x))
+        x = F.relu(self.fc2(x))
+        return self.fc3(x).squeeze(-1)
+
+
+class Actor(nn.Module):
+    """The n decentralized actors: observations (n, B, obs_dim) -> actions (n, B, act_dim) within each Box."""
+
+    def __init__(self, envs):
+        super().__init__()
+        n = envs.n_agents
+        self.fc1 = StackedLinear(n, envs.obs_dim, 64)
+        self.fc2 = StackedLinear(n, 64, 64)
+        self.fc_mu = StackedLinear(n, 64, envs.act_dim)
+        low, high = torch.as_tensor(envs.action_low), torch.as_tensor(envs.action_high)  # (n, act_dim)
+        self.register_buffer("action_scale", ((high - low) / 2.0)[:, None, :])
+        self.register_buffer("action_bias", ((high + low) / 2.0)[:, None, :])
+
+    def forward(self, x):
+        x = F.relu(self.fc1(x))
+        x = F.relu(self.fc2(x))
+        x = torch.tanh(self.fc_mu(x))
+        return x * self.action_scale + self.action_bias
+
+
+def joint(x):
+    """Every critic's joint input from per-agent tensors: (n, B, d) -> (n, B, n * d), the same for all critics."""
+    n, batch, _ = x.shape
+    return x.transpose(0, 1).reshape(batch, -1).expand(n, -1, -1)
+
+
+def joint_with_own(x, own):
+    """Like joint(x), with slot i of critic i's input taken from own[i]: (n, B, d), (n, B, d) -> (n, B, n * d)."""
+    n, batch, _ = x.shape
+    own_slot = torch.eye(n, dtype=torch.bool, device=x.device)[:, :, None, None]  # (critic, slot, 1, 1)
+    return torch.where(own_slot, own[None], x[None]).transpose(1, 2).reshape(n, batch, -1)
+
+
+class SharedExperience(NamedTuple):
+    """SEAC's shared experience: for each critic i, the minibatch under every swap sigma_ik (k != i in index order),
+    the n - 1 copies folded into the batch axis (pair-major). Joint tensors, as the critics read them."""
+
+    observations: torch.Tensor  # (n_agents, (n_agents - 1) * batch, n_agents * obs_dim)
+    actions: torch.Tensor  # (n_agents, (n_agents - 1) * batch, n_agents * act_dim)
+    next_observations: torch.Tensor  # (n_agents, (n_agents - 1) * batch, n_agents * obs_dim)
+    rewards: torch.Tensor  # (n_agents, (n_agents - 1) * batch): agent k's reward
+    terminations: torch.Tensor  # (n_agents, (n_agents - 1) * batch): agent k's termination
+
+
+def swap_index(envs, device):
+    """The swaps sigma_ik of agents i and k, for every ordered pair (i, k != i), as gather indices into flat joint
+    observations (n * obs_dim) and actions (n * act_dim): obs_index (n, n - 1, n * obs_dim), act_index
+    (n, n - 1, n * act_dim), and partner (n, n - 1), the k of each pair.
+
+    In the world where agents i and k exchange their states, slot s holds what agent sigma(s) held. Where the env says
+    how its observations list the other agents (envs.others_columns: the others in index order, skipping the
+    observer, as the flocking env does), each observation's entries about the others are re-ordered too, so every
+    slot sees exactly what its agent would observe in the swapped world; otherwise (None) an observation is moved
+    as it is. Built once with Python loops; update() only gathers."""
+    n, obs_dim, act_dim, columns = envs.n_agents, envs.obs_dim, envs.act_dim, envs.others_columns
+    obs_index = np.zeros((n, n - 1, n * obs_dim), np.int64)
+    act_index = np.zeros((n, n - 1, n * act_dim), np.int64)
+    partner = np.zeros((n, n - 1), np.int64)
+    for i in range(n):
+        for m, k in enumerate(j for j in range(n) if j != i):
+            sigma = np.arange(n)
+            sigma[[i, k]] = k, i
+            partner[i, m] = k
+            for s in range(n):
+                source = np.arange(obs_dim)  # the columns of o_sigma(s) that make up slot s's observation
+                if columns is not None:
+                    others_of_slot = [j for j in range(n) if j != s]
+                    others_of_source = [j for j in range(n) if j != sigma[s]]
+                    for position, j in enumerate(others_of_slot):  # the agent now in slot j is sigma(j)
+                        source[columns[position]] = columns[others_of_source.index(sigma[j])]
+                obs_index[i, m, s * obs_dim : (s + 1) * obs_dim] = sigma[s] * obs_dim + source
+                act_index[i, m, s * act_dim : (s + 1) * act_dim] = sigma[s] * act_dim + np.arange(act_dim)
+    return tuple(torch.as_tensor(x, device=device) for x in (obs_index, act_index, partner))
+
+
+def shared_experience(data, swaps):
+    """The minibatch under every swap sigma_ik, for each critic i, with agent k's reward and termination."""
+    obs_index, act_index, partner = swaps
+    n, batch = data.rewards.shape
+
+    def swapped(x, index):  # per-agent (n, B, d) -> (n, (n - 1) * B, n * d)
+        return joint(x)[0][:, index].permute(1, 2, 0, 3).reshape(n, (n - 1) * batch, -1)
+
+    return SharedExperience(
+        observations=swapped(data.observations, obs_index),
+        actions=swapped(data.actions, act_index),
+        next_observations=swapped(data.next_observations, obs_index),
+        rewards=data.rewards[partner].reshape(n, -1),
+        terminations=data.terminations[partner].reshape(n, -1),
+    )
+
+
+def per_slot(x):
+    """Critic-major joint tensors (n, B', n * d) -> the rows of each slot, for the stacked actors: (n, n * B', d)."""
+    n = x.shape[0]
+    return x.unflatten(-1, (n, -1)).permute(2, 0, 1, 3).reshape(n, -1, x.shape[-1] // n)
+
+
+def per_critic(x):
+    """The inverse of per_slot: (n, n * B', d) -> (n, B', n * d)."""
+    n = x.shape[0]
+    return x.unflatten(1, (n, -1)).permute(1, 2, 0, 3).flatten(2)
+
+
+def own_slot(x):
+    """Slot i of critic i's joint tensor: (n, B', n * d) -> (n, B', d)."""
+    agents = torch.arange(x.shape[0], device=x.device)
+    return x.unflatten(-1, (x.shape[0], -1))[agents, :, agents]
+
+
+def with_own_slot(x, own):
+    """Critic i's joint tensor (n, B', n * d) with slot i taken from own[i]: own (n, B', d) -> (n, B', n * d)."""
+    n = own.shape[0]
+    own_slot_mask = torch.eye(n, dtype=torch.bool, device=own.device)[:, None, :, None]  # (critic, 1, slot, 1)
+    return torch.where(own_slot_mask, own[:, :, None], x.unflatten(-1, (n, -1))).flatten(2)
+
+
+class ReplayBufferSamples(NamedTuple):
+    """A minibatch, agent-major: observations (n, B, obs_dim), actions (n, B, act_dim), rewards (n, B), ..."""
+
+    observations: torch.Tensor
+    actions: torch.Tensor
+    next_observations: torch.Tensor
+    rewards: torch.Tensor
+    terminations: torch.Tensor
+
+
+class ReplayBuffer:
+    """Transitions of all agents, stored as tensors of shape (buffer_size, n_agents, ...); samples are agent-major."""
+
+    def __init__(self, buffer_size, envs, device, seed):
+        n, self.size, self.pos, self.buffer_size = envs.n_agents, 0, 0, buffer_size
+        self.observations = torch.zeros((buffer_size, n, envs.obs_dim), device=device)
+        self.next_observations = torch.zeros((buffer_size, n, envs.obs_dim), device=device)
+        self.actions = torch.zeros((buffer_size, n, envs.act_dim), device=device)
+        self.rewards = torch.zeros((buffer_size, n), device=device)
+        self.terminations = torch.zeros((buffer_size, n), device=device)
+        self.rng = np.random.default_rng(seed)
+        self.device = device
+
+    def add(self, obs, next_obs, actions, rewards, terminations):
+        idx = (self.pos + np.arange(len(obs))) % self.buffer_size
+        for storage, value in zip(
+            (self.observations, self.next_observations, self.actions, self.rewards, self.terminations),
+            (obs, next_obs, actions, rewards, terminations),
+        ):
+            storage[idx] = torch.as_tensor(value, dtype=torch.float32, device=self.device)
+        self.pos = (self.pos + len(obs)) % self.buffer_size
+        self.size = min(self.size + len(obs), self.buffer_size)
+
+    def sample(self, batch_size):
+        idx = torch.as_tensor(self.rng.integers(0, self.size, size=batch_size), device=self.device)
+        return ReplayBufferSamples(
+            observations=self.observations[idx].transpose(0, 1),
+            actions=self.actions[idx].transpose(0, 1),
+            next_observations=self.next_observations[idx].transpose(0, 1),
+            rewards=self.rewards[idx].T,
+            terminations=self.terminations[idx].T,
+        )
+
+
+def check_finite(name, value):
+    """Raise FloatingPointError naming the quantity and the first agent whose entry of value (n_agents,) is not finite
+    (a single entry is a quantity shared by all agents). update() calls it on every loss before the optimizer step
+    that would use it, so no NaN ever reaches the weights."""
+    finite = torch.isfinite(value)
+    if not finite.all():
+        agent = int((~finite).nonzero()[0, 0])
+        whose = f"of agent {agent}" if len(value) > 1 else "(shared by all agents)"
+        raise FloatingPointError(f"non-finite {name} {whose} ({value[agent].item()})")
+
+
+def update(
+    data,
+    actor,
+    qf1,
+    qf2,
+    target_actor,
+    qf1_target,
+    qf2_target,
+    actor_optimizer,
+    q_optimizer,
+    swaps,
+    args,
+    update_actor,
+):
+    """One training update of all agents on a minibatch, in the order of Algorithm 1; returns per-agent logs.
+    The actors and the targets move only when update_actor (every policy_frequency updates)."""
+    n_agents = data.rewards.shape[0]
+    rewards = data.rewards.sum(0, keepdim=True).expand(n_agents, -1) if args.global_reward else data.rewards
+    logs = {}
+    shared = shared_experience(data, swaps)  # every other agent k's transition in agent i's slot
+
+    if update_actor:
+        # actors (eq. 3): each agent's own action from its actor, the others' from the buffer
+        pi = actor(data.observations)  # (n_agents, batch, act_dim)
+        q_own = qf1(joint(data.observations), joint_with_own(data.actions, pi))  # (n_agents, batch)
+        actor_loss = -q_own.mean(1)  # (n_agents,)
+        check_finite("losses/actor_loss", actor_loss)
+        # shared experience: agent i's actor in agent k's place, its action in slot i of the swapped joint action
+        pi_shared = actor(own_slot(shared.observations))  # (n_agents, (n_agents - 1) * batch, act_dim)
+        q_shared = qf1(shared.observations, with_own_slot(shared.actions, pi_shared))
+        actor_shared_loss = -q_shared.unflatten(1, (n_agents - 1, -1)).mean(2).sum(1)  # (n_agents,): summed over k
+        check_finite("seac/actor_shared_loss", actor_shared_loss)
+        seac_actor_loss = actor_loss + args.seac_lambda * actor_shared_loss
+        actor_optimizer.zero_grad()
+        seac_actor_loss.sum().backward()
+        actor_optimizer.step()
+        logs["losses/actor_loss"] = actor_loss.detach()
+        logs["seac/actor_shared_loss"] = actor_shared_loss.detach()
+        logs["seac/actor_loss"] = seac_actor_loss.detach()
+
+    # critics (eq. 1-2), with the min of the twin targets on smoothed target actions
+    with torch.no_grad():
+        clipped_noise = (torch.randn_like(data.actions) * args.policy_noise).clamp(-args.noise_clip, args.noise_clip)
+        next_actions = target_actor(data.next_observations) + clipped_noise * target_actor.action_scale
+        next_actions = next_actions.clamp(
+            target_actor.action_bias - target_actor.action_scale, target_actor.action_bias + target_actor.action_scale
+        )
+        qf1_next_target = qf1_target(joint(data.next_observations), joint(next_actions))
+        qf2_next_target = qf2_target(joint(data.next_observations), joint(next_actions))
+        min_qf_next_target = torch.min(qf1_next_target, qf2_next_target)
+        next_q_value = rewards + args.gamma * (1 - data.terminations) * min_qf_next_target  # (n_agents, batch)
+    qf1_a_values = qf1(joint(data.observations), joint(data.actions))
+    qf2_a_values = qf2(joint(data.observations), joint(data.actions))
+    qf1_loss = F.mse_loss(qf1_a_values, next_q_value, reduction="none").mean(1)  # (n_agents,)
+    check_finite("losses/qf1_loss", qf1_loss)  # a non-finite Q value or target makes its loss non-finite
+    qf2_loss = F.mse_loss(qf2_a_values, next_q_value, reduction="none").mean(1)
+    check_finite("losses/qf2_loss", qf2_loss)
+    qf_loss = qf1_loss + qf2_loss
+
+    # shared experience: critic i also learns agent k's transitions in its slot, with agent k's reward; in the swapped
+    # world every agent acts by its own target policy on what it would observe there
+    with torch.no_grad():
+        shared_next_actions = target_actor(per_slot(shared.next_observations))  # every slot's agent, all pairs at once
+        clipped_noise = (torch.randn_like(shared_next_actions) * args.policy_noise).clamp(-args.noise_clip, args.noise_clip)
+        shared_next_actions = shared_next_actions + clipped_noise * target_actor.action_scale
+        shared_next_actions = shared_next_actions.clamp(
+            target_actor.action_bias - target_actor.action_scale, target_actor.action_bias + target_actor.action_scale
+        )
+        shared_next_actions = per_critic(shared_next_actions)  # (n_agents, (n_agents - 1) * batch, n_agents * act_dim)
+        qf1_next_target_shared = qf1_target(shared.next_observations, shared_next_actions)
+        qf2_next_target_shared = qf2_target(shared.next_observations, shared_next_actions)
+        min_qf_next_target_shared = torch.min(qf1_next_target_shared, qf2_next_target_shared)
+        next_q_value_shared = shared.rewards + args.gamma * (1 - shared.terminations) * min_qf_next_target_shared
+    qf1_a_values_shared = qf1(shared.observations, shared.actions)
+    qf2_a_values_shared = qf2(shared.observations, shared.actions)
+    qf1_shared_loss = F.mse_loss(qf1_a_values_shared, next_q_value_shared, reduction="none")
+    qf1_shared_loss = qf1_shared_loss.unflatten(1, (n_agents - 1, -1)).mean(2).sum(1)  # (n_agents,): summed over k
+    check_finite("seac/qf1_shared_loss", qf1_shared_loss)
+    qf2_shared_loss = F.mse_loss(qf2_a_values_shared, next_q_value_shared, reduction="none")
+    qf2_shared_loss = qf2_shared_loss.unflatten(1, (n_agents - 1, -1)).mean(2).sum(1)  # (n_agents,): summed over k
+    check_finite("seac/qf2_shared_loss", qf2_shared_loss)
+    q_optimizer.zero_grad()
+    (qf_loss + args.seac_lambda * (qf1_shared_loss + qf2_shared_loss)).sum().backward()
+    q_optimizer.step()
+    logs["losses/qf1_values"] = qf1_a_values.detach().mean(1)
+    logs["losses/qf2_values"] = qf2_a_values.detach().mean(1)
+    logs["losses/qf1_loss"] = qf1_loss.detach()
+    logs["losses/qf2_loss"] = qf2_loss.detach()
+    logs["losses/qf_loss"] = qf_loss.detach() / 2.0
+    logs["seac/qf1_shared_loss"] = qf1_shared_loss.detach()
+    logs["seac/qf2_shared_loss"] = qf2_shared_loss.detach()
+
+    if update_actor:
+        # update the target networks
+        with torch.no_grad():
+            for param, target_param in zip(actor.parameters(), target_actor.parameters()):
+                target_param.lerp_(param, args.tau)
+            for param, target_param in zip(qf1.parameters(), qf1_target.parameters()):
+                target_param.lerp_(param, args.tau)
+            for param, target_param in zip(qf2.parameters(), qf2_target.parameters()):
+                target_param.lerp_(param, args.tau)
+    return logs
+
+
+def evaluate(actor, envs, device, seed, capture_video=False):
+    """One episode in each of the envs' copies without exploration noise.
+
+    Returns the mean over episodes of the mean over agents of each agent's episode return, the success rate
+    (nan for envs without one) and, with capture_video, the frames of the first copy's episode.
+    """
+    obs = envs.reset(seed=seed)
+    returns, successes = np.zeros(envs.num_envs), np.zeros(envs.num_envs)
+    finished = np.zeros(envs.num_envs, dtype=bool)
+    frames = [envs.render(0)] if capture_video else []
+    while not finished.all():
+        with torch.no_grad():
+            actions = actor(torch.as_tensor(obs, device=device).transpose(0, 1)).transpose(0, 1).cpu().numpy()
+        obs, _, _, _, infos = envs.step(actions)
+        episode = infos["episode"]
+        new = episode["done"] & ~finished
+        returns[new] = episode["return"][new].mean(axis=-1)
+        successes[new] = episode["success"][new]
+        if capture_video and not finished[0]:
+            frames.append(envs.render(0))
+        finished |= episode["done"]
+    return returns.mean(), successes.mean(), frames
+
+
+def model_signature(args, envs):
+    """What a saved model is valid for: the script that wrote it, the env and its agents' sizes."""
+    return {
+        "algorithm": os.path.basename(__file__),
+        "env_id": args.env_id,
+        "n_agents": envs.n_agents,
+        "obs_dim": envs.obs_dim,
+        "act_dim": envs.act_dim,
+    }
+
+
+def save_checkpoint(path, networks, args, envs):
+    """Write the networks' weights and what they are valid for, atomically: to a temporary file in the same folder,
+    renamed over path once complete, so an interrupted save never leaves a half-written model where a good one was."""
+    checkpoint = {"signature": model_signature(args, envs), "args": vars(args)}
+    checkpoint |= {name: network.state_dict() for name, network in networks.items()}
+    fd, tmp_path = tempfile.mkstemp(dir=os.path.dirname(path) or ".", prefix=".saving-", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(checkpoint, f)
+        os.replace(tmp_path, path)
+    except BaseException:
+        os.unlink(tmp_path)
+        raise
+
+
+def load_checkpoint(path, networks, args, envs, device):
+    """Load a model written by save_checkpoint into networks, or exit with one line saying what is wrong with the file.
+    torch.load keeps weights_only=True: a file that would need arbitrary code unpickled is refused, never run."""
+
+    def fail(reason):
+        sys.exit(f"{os.path.basename(__file__)}: error: --load-model {path}: {reason}")
+
+    with open(path, "rb") as f:
+        head = f.read(4)
+    if not head:
+        fail("the file is empty")
+    try:
+        checkpoint = torch.load(path, map_location=device, weights_only=True)
+    except pickle.UnpicklingError as err:
+        if "weights_only" in str(err) or "Weights only" in str(err):
+            fail("it holds objects other than weights and plain values; refusing to unpickle them")
+        fail("not a torch model file")
+    except Exception:  # torch raises RuntimeError, EOFError, ValueError, ... on damaged archives
+        fail("truncated or corrupt (not a complete torch archive)" if head == b"PK\x03\x04" else "not a torch model file")
+    if not isinstance(checkpoint, dict) or not isinstance(checkpoint.get("signature"), dict):
+        fail("not a model saved by --save-model")
+    saved, wanted = checkpoint["signature"], model_signature(args, envs)
+    if saved.get("algorithm") != wanted["algorithm"]:
+        fail(f"saved by {saved.get('algorithm')}, not by {wanted['algorithm']}")
+    if saved != wanted:
+        describe = "{env_id} with {n_agents} agents (obs_dim {obs_dim}, act_dim {act_dim})".format
+        fail(f"saved for {describe(**saved)}, but this run has {describe(**wanted)}")
+    try:
+        for name, network in networks.items():
+            network.load_state_dict(checkpoint[name])
+    except (KeyError, RuntimeError) as err:
+        fail(f"its weights do not fit this script's networks ({type(err).__name__}: {str(err).splitlines()[0]})")
+
+
+if __name__ == "__main__":
+    args = tyro.cli(Args)
+    check_args(args)
+    run_name = f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
+
+    # TRY NOT TO MODIFY: seeding
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+
+    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
+
+    # env setup
+    envs = make_env(args, args.num_envs, args.seed)
+    eval_seed = args.seed + 100_000  # the same evaluation episodes at every evaluation, none of them seen in training
+    eval_envs = make_env(args, args.eval_episodes, eval_seed, args.capture_video)
+
+    # ALGO LOGIC: initialize agent here:
+    actor = Actor(envs).to(device)
+    qf1 = QNetwork(envs).to(device)
+    qf2 = QNetwork(envs).to(device)
+    networks = {  # what --save-model writes and --load-model reads
+        "actor": actor,
+        "qf1": qf1,
+        "qf2": qf2,
+    }
+    if args.load_model is not None:
+        load_checkpoint(args.load_model, networks, args, envs, device)
+    swaps = swap_index(envs, device)  # SEAC's agent swaps, as gather indices
+    target_actor = Actor(envs).to(device)
+    qf1_target = QNetwork(envs).to(device)
+    qf2_target = QNetwork(envs).to(device)
+    target_actor.load_state_dict(actor.state_dict())
+    qf1_target.load_state_dict(qf1.state_dict())
+    qf2_target.load_state_dict(qf2.state_dict())
+    q_optimizer = optim.Adam(list(qf1.parameters()) + list(qf2.parameters()), lr=args.critic_learning_rate, fused=True)
+    actor_optimizer = optim.Adam(actor.parameters(), lr=args.actor_learning_rate, fused=True)
+
+    if args.eval_only:
+        eval_return, eval_success, frames = evaluate(actor, eval_envs, device, eval_seed, args.capture_video)
+        print(f"eval_only: {args.eval_episodes} episodes, eval_return={eval_return:.2f}, eval_success_rate={eval_success:.2f}")
+        if args.capture_video:
+            os.makedirs(f"videos/{run_name}", exist_ok=True)
+            flocking_env.save_video(frames, f"videos/{run_name}/eval.gif")
+        sys.exit(0)
+
+    if args.track:
+        import wandb
+
+        wandb.init(
+            project=args.wandb_project_name,
+            entity=args.wandb_entity,
+            sync_tensorboard=True,
+            config=vars(args),
+            name=run_name,
+            save_code=True,
+        )
+    writer = SummaryWriter(f"runs/{run_name}")
+    writer.add_text(
+        "hyperparameters",
+        "|param|value|\n|-|-|\n%s" % ("\n".join([f"|{key}|{value}|" for key, value in vars(args).items()])),
+    )
+
+    model_path = f"runs/{run_name}/{args.exp_name}.cleanrl_model"
+    rb = ReplayBuffer(args.buffer_size, envs, device, args.seed)
+    action_low, action_high = envs.action_low, envs.action_high  # (n_agents, act_dim)
+    start_time = time.time()
+
+    # TRY NOT TO MODIFY: start the game
+    obs = envs.reset(seed=args.seed)
+    for iteration in range(1, args.total_timesteps // args.num_envs + 1):
+        global_step = iteration * args.num_envs  # environment transitions so far, this step's included
+        # ALGO LOGIC: put action logic here
+        if global_step <= args.learning_starts:
+            actions = np.random.uniform(action_low, action_high, (args.num_envs,) + action_low.shape)
+        else:
+            with torch.no_grad():
+                actions = actor(torch.as_tensor(obs, device=device).transpose(0, 1))
+                actions += torch.normal(0, actor.action_scale.expand_as(actions) * args.exploration_noise)
+                actions = actions.transpose(0, 1).cpu().numpy().clip(action_low, action_high)
+
+        # TRY NOT TO MODIFY: execute the game and log data.
+        next_obs, rewards, terminations, truncations, infos = envs.step(actions)
+
+        # TRY NOT TO MODIFY: record rewards for plotting purposes
+        episode = infos["episode"]
+        for env_idx in np.flatnonzero(episode["done"]):
+            writer.add_scalar("charts/episodic_return", episode["return"][env_idx].mean(), global_step)
+            writer.add_scalar("charts/episodic_length", episode["length"][env_idx], global_step)
+            if envs.is_flocking:
+                writer.add_scalar("charts/success_rate", episode["success"][env_idx], global_step)
+
+        # TRY NOT TO MODIFY: save data to replay buffer; the final observation of a finished episode is its next_obs
+        rb.add(obs, infos["final_obs"], actions, rewards, terminations)
+
+        # TRY NOT TO MODIFY: CRUCIAL step easy to overlook
+        obs = next_obs
+
+        # ALGO LOGIC: training.
+        if global_step > args.learning_starts:
+            data = rb.sample(args.batch_size)
+            update_actor = iteration % args.policy_frequency == 0
+            try:
+                logs = update(
+                    data,
+                    actor,
+                    qf1,
+                    qf2,
+                    target_actor,
+                    qf1_target,
+                    qf2_target,
+                    actor_optimizer,
+                    q_optimizer,
+                    swaps,
+                    args,
+                    update_actor,
+                )
+            except FloatingPointError as err:  # stop at once; the weights are still those of the last finite update
+                writer.close()
+                saved = ""
+                if args.save_model:
+                    save_checkpoint(model_path, networks, args, envs)
+                    saved = f", the last finite weights saved to {model_path}"
+                sys.exit(
+                    f"{os.path.basename(__file__)}: error: {err} at global_step {global_step}: stopped (logs flushed{saved})"
+                )
+            if iteration % 100 == 0:
+                for tag, value in logs.items():
+                    writer.add_scalar(tag, value.mean().item(), global_step)
+                writer.add_scalar("charts/SPS", int(global_step / (time.time() - start_time)), global_step)
+
+        if global_step // args.eval_frequency > (global_step - args.num_envs) // args.eval_frequency:
+            eval_return, eval_success, frames = evaluate(actor, eval_envs, device, eval_seed, args.capture_video)
+            writer.add_scalar("eval/episodic_return", eval_return, global_step)
+            if envs.is_flocking:
+                writer.add_scalar("eval/success_rate", eval_success, global_step)
+            sps = int(global_step / (time.time() - start_time))
+            print(f"global_step={global_step}, SPS={sps}, eval_return={eval_return:.2f}, eval_success_rate={eval_success:.2f}")
+            if args.capture_video:
+                os.makedirs(f"videos/{run_name}", exist_ok=True)
+                flocking_env.save_video(frames, f"videos/{run_name}/eval_{global_step}.gif")
+
+    if args.save_model:
+        save_checkpoint(model_path, networks, args, envs)
+        print(f"model saved to {model_path}")
+
+    writer.close()
