@@ -10,8 +10,10 @@ too, so the swapped observation is exactly what agent i would observe in agent k
     actor:  -Q_i(o, a | a_i = pi_i(o_i)) - lambda * sum_k Q_i(sigma o, sigma a | slot i = pi_i((sigma o)_i))
 With deterministic policies there is no importance ratio (as SEAC's off-policy sibling SEQL). `--seac-lambda`
 (default 1, SEAC's seac_coef) weighs the shared terms; 0 gives exactly maddpg.py's update. Agents must share their
-observation and action spaces (refused otherwise). The sharing is gathered for the whole minibatch at once: the n - 1
-swapped copies are folded into the batch axis, no Python loop over agent pairs.
+observation and action spaces (refused otherwise). Each MSE_k and Q_i term over another agent k's experience is
+estimated on its own 1/(n - 1) slice of the minibatch (as SEQL splits its minibatch across the agents), so the
+shared terms cost about one minibatch instead of n - 1; the own terms use the whole minibatch, as the parent. The
+sharing is gathered for the whole minibatch at once: no Python loop over agent pairs.
 
 MADDPG (Lowe et al. 2017) with local rewards is the base:
 
@@ -172,6 +174,8 @@ def make_env(args, num_envs, seed, capture_video=False):
             f"{os.path.basename(__file__)}: error: shared experience needs agents with identical observation and action "
             f"spaces; {args.env_id} has observation sizes {envs.obs_dims} and action sizes {envs.act_dims} (or other bounds)"
         )
+    if args.batch_size < envs.n_agents - 1:
+        sys.exit(f"{os.path.basename(__file__)}: error: --batch-size must be >= n_agents - 1 = {envs.n_agents - 1}")
     return envs
 
 
@@ -240,13 +244,15 @@ def joint_with_own(x, own):
 
 class SharedExperience(NamedTuple):
     """SEAC's shared experience: for each critic i, the minibatch under every swap sigma_ik (k != i in index order),
-    the n - 1 copies folded into the batch axis (pair-major). Joint tensors, as the critics read them."""
+    the m-th other agent k on the m-th of n - 1 equal slices of the minibatch (s = batch // (n - 1) samples each, as
+    SEQL splits its minibatch across the agents' experience), the slices folded into the batch axis. Joint tensors,
+    as the critics read them."""
 
-    observations: torch.Tensor  # (n_agents, (n_agents - 1) * batch, n_agents * obs_dim)
-    actions: torch.Tensor  # (n_agents, (n_agents - 1) * batch, n_agents * act_dim)
-    next_observations: torch.Tensor  # (n_agents, (n_agents - 1) * batch, n_agents * obs_dim)
-    rewards: torch.Tensor  # (n_agents, (n_agents - 1) * batch): agent k's reward
-    terminations: torch.Tensor  # (n_agents, (n_agents - 1) * batch): agent k's termination
+    observations: torch.Tensor  # (n_agents, (n_agents - 1) * s, n_agents * obs_dim)
+    actions: torch.Tensor  # (n_agents, (n_agents - 1) * s, n_agents * act_dim)
+    next_observations: torch.Tensor  # (n_agents, (n_agents - 1) * s, n_agents * obs_dim)
+    rewards: torch.Tensor  # (n_agents, (n_agents - 1) * s): agent k's reward
+    terminations: torch.Tensor  # (n_agents, (n_agents - 1) * s): agent k's termination
 
 
 def swap_index(envs, device):
@@ -281,19 +287,26 @@ def swap_index(envs, device):
 
 
 def shared_experience(data, swaps):
-    """The minibatch under every swap sigma_ik, for each critic i, with agent k's reward and termination."""
+    """The minibatch under every swap sigma_ik, for each critic i, with agent k's reward and termination; the m-th
+    other agent's swap takes the m-th slice of the minibatch, so the shared terms cost about one minibatch, not n - 1."""
     obs_index, act_index, partner = swaps
     n, batch = data.rewards.shape
+    s = batch // (n - 1)
+    pair = torch.arange(n - 1, device=partner.device)
 
-    def swapped(x, index):  # per-agent (n, B, d) -> (n, (n - 1) * B, n * d)
-        return joint(x)[0][:, index].permute(1, 2, 0, 3).reshape(n, (n - 1) * batch, -1)
+    def slices(x):  # (n, B, ...) -> (n, n - 1, s, ...): slice m of the minibatch for the m-th other agent
+        return x[:, : (n - 1) * s].unflatten(1, (n - 1, s))
+
+    def swapped(x, index):  # per-agent (n, B, d) -> (n, (n - 1) * s, n * d)
+        joint_slices = slices(joint(x))[0].expand(n, -1, -1, -1)  # (n, n - 1, s, n * d), the same for every critic
+        return torch.gather(joint_slices, 3, index[:, :, None].expand(-1, -1, s, -1)).flatten(1, 2)
 
     return SharedExperience(
         observations=swapped(data.observations, obs_index),
         actions=swapped(data.actions, act_index),
         next_observations=swapped(data.next_observations, obs_index),
-        rewards=data.rewards[partner].reshape(n, -1),
-        terminations=data.terminations[partner].reshape(n, -1),
+        rewards=slices(data.rewards)[partner, pair].flatten(1),
+        terminations=slices(data.terminations)[partner, pair].flatten(1),
     )
 
 

@@ -7,36 +7,28 @@ Both do the same work per update on the same minibatch: n actor updates (eq. 3),
 soft target updates, with fused Adam. The per-agent version holds one nn.Sequential per network and loops over the
 agents in Python, as most MADDPG implementations do; maddpg.py holds stacked weights (one batched matmul per layer
 for all agents). Minibatch sampling is outside the timed region. Prints milliseconds per update and the ratio.
-The second table times one update of mh_maddpg.py, matd3.py and mh_matd3.py (an average over the actor and the
-off-actor steps of the TD3 files) relative to maddpg.py's.
+The second table times one update of every algorithm script (discovered like the tests do; the TD3 files average
+their actor and off-actor steps) relative to maddpg.py's, round-robin so that load on the machine hits all alike.
 """
 
 import argparse
 import copy
+import importlib
 import os
 import sys
 import time
 from types import SimpleNamespace
 
+import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tests"))
+from helpers import MODULES, Learner, fake_envs  # noqa: E402
+
 import maddpg  # noqa: E402
-import matd3  # noqa: E402
-import mh_maddpg  # noqa: E402
-import mh_matd3  # noqa: E402
-
-
-def fake_envs(n, obs_dim, act_dim):
-    return SimpleNamespace(
-        n_agents=n,
-        obs_dim=obs_dim,
-        act_dim=act_dim,
-        action_low=-torch.ones(n, act_dim).numpy(),
-        action_high=torch.ones(n, act_dim).numpy(),
-    )
 
 
 def fake_batch(n, batch, obs_dim, act_dim):
@@ -104,28 +96,16 @@ def stacked_maddpg(n, obs_dim, act_dim, args):
     return lambda data: maddpg.update(data, actor, qf1, target_actor, qf1_target, actor_opt, q_opt, args, True)
 
 
-def stacked_mh_maddpg(n, obs_dim, act_dim, args):
-    envs = fake_envs(n, obs_dim, act_dim)
-    actor, qf1, expected_actor = mh_maddpg.Actor(envs), mh_maddpg.QNetwork(envs), mh_maddpg.ExpectedActor(envs)
-    target_actor, qf1_target = copy.deepcopy(actor), copy.deepcopy(qf1)
-    opts = [torch.optim.Adam(m.parameters(), lr=1e-3, fused=True) for m in (actor, qf1, expected_actor)]
-    return lambda data: mh_maddpg.update(data, actor, qf1, expected_actor, target_actor, qf1_target, *opts, args, True)
-
-
-def stacked_matd3(module, n, obs_dim, act_dim, args):
-    """matd3.update or mh_matd3.update, alternating actor and critic-only steps (policy_frequency 2)."""
-    envs = fake_envs(n, obs_dim, act_dim)
-    actor, qf1, qf2 = module.Actor(envs), module.QNetwork(envs), module.QNetwork(envs)
-    expected = [module.ExpectedActor(envs)] if module is mh_matd3 else []
-    targets = [copy.deepcopy(actor), copy.deepcopy(qf1), copy.deepcopy(qf2)]
-    opts = [torch.optim.Adam(actor.parameters(), lr=1e-3, fused=True)]
-    opts.append(torch.optim.Adam(list(qf1.parameters()) + list(qf2.parameters()), lr=1e-3, fused=True))
-    opts += [torch.optim.Adam(m.parameters(), lr=1e-3, fused=True) for m in expected]
+def script_update(module, n, obs_dim, act_dim, args):
+    """One update of any script, built from its update() signature (tests/helpers.py's Learner, fused Adam as the
+    scripts use), with the actor steps on the script's default schedule (every policy_frequency-th call)."""
+    learner = Learner(module, fake_envs(n, obs_dim, act_dim), fused=True)
+    frequency = module.Args.policy_frequency
     calls = [0]
 
     def step(data):
         calls[0] += 1
-        return module.update(data, actor, qf1, qf2, *expected, *targets, *opts, args, calls[0] % 2 == 0)
+        return learner.update(data, args, calls[0] % frequency == 0)
 
     return step
 
@@ -143,10 +123,11 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=200)
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
+    parser.add_argument("--rounds", type=int, default=5, help="round-robin rounds of the script table")
     cli = parser.parse_args()
     torch.set_num_threads(cli.threads)
     args = SimpleNamespace(gamma=0.95, tau=0.01, global_reward=False, policy_noise=0.2, noise_clip=0.5)
-    args.__dict__.update(eta=0.05, beta=2.0, no_selectivity=False, no_marl=False)
+    args.__dict__.update(eta=0.05, beta=2.0, no_selectivity=False, no_marl=False, seac_lambda=1.0)
     print(
         f"torch {torch.__version__}, {cli.threads} threads, flocking observation sizes (obs_dim = 4n), "
         f"{cli.repeats} updates per cell\n"
@@ -160,20 +141,27 @@ def main():
             loop = ms_per_call(PerAgentMADDPG(n, obs_dim, act_dim, args).update, data, cli.repeats)
             stacked = ms_per_call(stacked_maddpg(n, obs_dim, act_dim, args), data, cli.repeats)
             print(f"| {n} | {batch} | {loop:.2f} | {stacked:.2f} | {loop / stacked:.1f}x |")
-    print("\n| n agents | batch | maddpg.py (ms) | mh_maddpg.py | matd3.py | mh_matd3.py | MH / MADDPG | MH-MATD3 / MATD3 |")
-    print("|---|---|---|---|---|---|---|---|")
-    for n in (3, 4, 8):
-        batch = 256
+    print(
+        "\nEvery script's update relative to maddpg.py's (batch 256; the TD3 files average their actor and critic-only"
+        " steps; measured round-robin, the median of --rounds rounds, so a busy machine slows every script alike)\n"
+    )
+    sizes = (3, 4, 8)
+    print("| script | " + " | ".join(f"n = {n}: ms, x maddpg" for n in sizes) + " |")
+    print("|---|" + "---|" * len(sizes))
+    rows = {name: [] for name in MODULES}
+    for n in sizes:
         obs_dim, act_dim = 4 * n, 2
-        data = fake_batch(n, batch, obs_dim, act_dim)
-        times = [
-            ms_per_call(stacked_maddpg(n, obs_dim, act_dim, args), data, cli.repeats),
-            ms_per_call(stacked_mh_maddpg(n, obs_dim, act_dim, args), data, cli.repeats),
-            ms_per_call(stacked_matd3(matd3, n, obs_dim, act_dim, args), data, cli.repeats),
-            ms_per_call(stacked_matd3(mh_matd3, n, obs_dim, act_dim, args), data, cli.repeats),
-        ]
-        cells = " | ".join(f"{t:.2f}" for t in times)
-        print(f"| {n} | {batch} | {cells} | {times[1] / times[0]:.2f}x | {times[3] / times[2]:.2f}x |")
+        data = fake_batch(n, 256, obs_dim, act_dim)
+        steps = {name: script_update(importlib.import_module(name), n, obs_dim, act_dim, args) for name in MODULES}
+        times = {name: [] for name in MODULES}
+        for _ in range(cli.rounds):
+            for name, step in steps.items():
+                times[name].append(ms_per_call(step, data, max(1, cli.repeats // cli.rounds)))
+        for name in MODULES:
+            rows[name].append(float(np.median(times[name])))
+    for name in sorted(MODULES, key=lambda m: (m.replace("mh_", "").replace("de_", "").replace("seac_", ""), m)):
+        cells = " | ".join(f"{t:.2f}, {t / base:.2f}x" for t, base in zip(rows[name], rows["maddpg"]))
+        print(f"| {name}.py | {cells} |")
 
 
 if __name__ == "__main__":

@@ -1,5 +1,6 @@
-"""Shared by the tests: the algorithm scripts (discovered, so a new script is tested without being listed), a stand-in
-for the vec env, an agent-major minibatch, and every script's networks and optimizers built from its update() signature."""
+"""Shared by the tests (and benchmark/update_speed.py): the algorithm scripts (discovered, so a new script is tested
+without being listed), a stand-in for the vec env, an agent-major minibatch, and every script's networks and
+optimizers built from its update() signature."""
 
 import copy
 import inspect
@@ -60,7 +61,7 @@ class Learner:
     """The arguments of module.update between data and args, built as the script builds them (networks in the order
     of update()'s signature, targets as copies, Adam optimizers); .update(data, args, update_actor) makes one update."""
 
-    def __init__(self, module, envs, seed=0, lr=1e-3):
+    def __init__(self, module, envs, seed=0, lr=1e-3, fused=False):
         self.module = module
         self.names = [p for p in inspect.signature(module.update).parameters if p not in ("data", "args", "update_actor")]
         torch.manual_seed(seed)
@@ -77,7 +78,7 @@ class Learner:
         for name in self.names:
             if name in OPTIMIZERS:
                 params = [p for net in OPTIMIZERS[name] if net in self.parts for p in self.parts[net].parameters()]
-                self.parts[name] = torch.optim.Adam(params, lr=lr)
+                self.parts[name] = torch.optim.Adam(params, lr=lr, fused=fused)
 
     def __getitem__(self, name):
         return self.parts[name]

@@ -28,20 +28,21 @@ def pairs(n):
 def test_the_swap_puts_agent_k_in_agent_i_place_and_is_its_own_inverse():
     envs = fake_envs(n=3, obs_dim=5, act_dim=2)  # a generic env: observations move as they are
     obs_index, act_index, partner = seac_maddpg.swap_index(envs, "cpu")
-    data = batch(n=3, b=4)
+    data = batch(n=3, b=7)  # s = 7 // 2 = 3 samples for each other agent's experience, the 7th unused
     shared = seac_maddpg.shared_experience(data, (obs_index, act_index, partner))
+    assert shared.observations.shape == (3, 6, 15) and shared.rewards.shape == (3, 6)
     for i, m, k in pairs(3):
-        rows = slice(m * 4, (m + 1) * 4)  # pair-major: critic i's m-th copy of the batch
+        rows = slice(m * 3, (m + 1) * 3)  # critic i's m-th pair, on the m-th slice of the minibatch
         obs = shared.observations[i, rows].unflatten(-1, (3, 5))
         actions = shared.actions[i, rows].unflatten(-1, (3, 2))
         next_obs = shared.next_observations[i, rows].unflatten(-1, (3, 5))
         for slot in range(3):
             source = {i: k, k: i}.get(slot, slot)
-            torch.testing.assert_close(obs[:, slot], data.observations[source])
-            torch.testing.assert_close(actions[:, slot], data.actions[source])
-            torch.testing.assert_close(next_obs[:, slot], data.next_observations[source])
-        torch.testing.assert_close(shared.rewards[i, rows], data.rewards[k])
-        torch.testing.assert_close(shared.terminations[i, rows], data.terminations[k])
+            torch.testing.assert_close(obs[:, slot], data.observations[source, rows])
+            torch.testing.assert_close(actions[:, slot], data.actions[source, rows])
+            torch.testing.assert_close(next_obs[:, slot], data.next_observations[source, rows])
+        torch.testing.assert_close(shared.rewards[i, rows], data.rewards[k, rows])
+        torch.testing.assert_close(shared.terminations[i, rows], data.terminations[k, rows])
         assert partner[i, m] == k
         for index in (obs_index[i, m], act_index[i, m]):  # swapping twice is the identity
             assert torch.equal(index[index], torch.arange(len(index)))
@@ -62,7 +63,8 @@ def test_in_the_flocking_env_the_swapped_observation_is_what_agent_i_would_see_i
         return torch.as_tensor(core.observations()[0])  # (n, obs_dim)
 
     obs = observe(positions, velocities)
-    data = batch(n=n, b=1, obs_dim=envs.obs_dim)._replace(observations=obs[:, None], next_observations=obs[:, None])
+    obs3 = obs[:, None].expand(-1, 3, -1)  # one sample for each of the 3 other agents' slices
+    data = batch(n=n, b=3, obs_dim=envs.obs_dim)._replace(observations=obs3, next_observations=obs3)
     shared = seac_maddpg.shared_experience(data, seac_maddpg.swap_index(envs, "cpu"))
     moved_as_is = []
     for i, m, k in pairs(n):
@@ -80,15 +82,18 @@ def test_the_shared_terms_equal_a_per_pair_loop(module):
     envs = fake_envs()
     data = batch()
     learner = Learner(module, envs)
-    n, b = 3, 7
+    n, b = 3, data.rewards.shape[1]
     twin = module is seac_matd3
     nets = {name: copy.deepcopy(net) for name, net in learner.networks().items()}
+    s = b // (n - 1)
     with torch.no_grad():
         critic_loss = torch.zeros(2 if twin else 1, n)
         actor_loss = torch.zeros(n)
-        for i, _, k in pairs(n):
+        for i, m, k in pairs(n):
             exchanged = [k if j == i else i if j == k else j for j in range(n)]
-            obs, actions, next_obs = data.observations[exchanged], data.actions[exchanged], data.next_observations[exchanged]
+            rows = slice(m * s, (m + 1) * s)  # the m-th other agent's slice of the minibatch
+            obs, actions = data.observations[exchanged, rows], data.actions[exchanged, rows]
+            next_obs = data.next_observations[exchanged, rows]
             joint_obs = torch.cat(list(obs), -1).expand(n, -1, -1)
             joint_actions = torch.cat(list(actions), -1).expand(n, -1, -1)
             next_joint = torch.cat(list(next_obs), -1).expand(n, -1, -1)
@@ -96,7 +101,7 @@ def test_the_shared_terms_equal_a_per_pair_loop(module):
             q_next = nets["qf1_target"](next_joint, next_actions)[i]
             if twin:
                 q_next = torch.min(q_next, nets["qf2_target"](next_joint, next_actions)[i])
-            y = data.rewards[k] + 0.9 * (1 - data.terminations[k]) * q_next
+            y = data.rewards[k, rows] + 0.9 * (1 - data.terminations[k, rows]) * q_next
             for c, qf in enumerate(["qf1", "qf2"] if twin else ["qf1"]):
                 critic_loss[c, i] += F.mse_loss(nets[qf](joint_obs, joint_actions)[i], y)
             own = list(actions)
@@ -108,7 +113,6 @@ def test_the_shared_terms_equal_a_per_pair_loop(module):
     torch.testing.assert_close(logs["seac/qf1_shared_loss"], critic_loss[0])
     if twin:
         torch.testing.assert_close(logs["seac/qf2_shared_loss"], critic_loss[1])
-    assert b == data.rewards.shape[1]
 
 
 @pytest.mark.parametrize("module, parent", [(seac_maddpg, maddpg), (seac_matd3, matd3)], ids=["seac_maddpg", "seac_matd3"])
