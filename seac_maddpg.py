@@ -407,7 +407,7 @@ def update(
     n_agents = data.rewards.shape[0]
     rewards = data.rewards.sum(0, keepdim=True).expand(n_agents, -1) if args.global_reward else data.rewards
     logs = {}
-    shared = shared_experience(data, swaps)  # every other agent k's transition in agent i's slot
+    shared = shared_experience(data, swaps)  # every other agent k's transition in agent i's slot, sliced minibatch
 
     if update_actor:
         # actors (eq. 3): each agent's own action from its actor, the others' from the buffer
@@ -415,11 +415,13 @@ def update(
         q_own = qf1(joint(data.observations), joint_with_own(data.actions, pi))  # (n_agents, batch)
         actor_loss = -q_own.mean(1)  # (n_agents,)
         check_finite("losses/actor_loss", actor_loss)
-        # shared experience: agent i's actor in agent k's place, its action in slot i of the swapped joint action
-        pi_shared = actor(own_slot(shared.observations))  # (n_agents, (n_agents - 1) * batch, act_dim)
-        q_shared = qf1(shared.observations, with_own_slot(shared.actions, pi_shared))
-        actor_shared_loss = -q_shared.unflatten(1, (n_agents - 1, -1)).mean(2).sum(1)  # (n_agents,): summed over k
-        check_finite("seac/actor_shared_loss", actor_shared_loss)
+        actor_shared_loss = torch.zeros_like(actor_loss)
+        if args.seac_lambda > 0:  # lambda 0 is the parent exactly, at its cost and random stream
+            # shared experience: agent i's actor in agent k's place, its action in slot i of the swapped joint action
+            pi_shared = actor(own_slot(shared.observations))  # (n_agents, (n_agents - 1) * s, act_dim)
+            q_shared = qf1(shared.observations, with_own_slot(shared.actions, pi_shared))
+            actor_shared_loss = -q_shared.unflatten(1, (n_agents - 1, -1)).mean(2).sum(1)  # (n_agents,): summed over k
+            check_finite("seac/actor_shared_loss", actor_shared_loss)
         seac_actor_loss = actor_loss + args.seac_lambda * actor_shared_loss
         actor_optimizer.zero_grad()
         seac_actor_loss.sum().backward()
@@ -439,15 +441,17 @@ def update(
 
     # shared experience: critic i also learns agent k's transitions in its slot, with agent k's reward; in the swapped
     # world every agent acts by its own target policy on what it would observe there
-    with torch.no_grad():
-        shared_next_actions = target_actor(per_slot(shared.next_observations))  # every slot's agent, all pairs at once
-        shared_next_actions = per_critic(shared_next_actions)  # (n_agents, (n_agents - 1) * batch, n_agents * act_dim)
-        qf1_next_target_shared = qf1_target(shared.next_observations, shared_next_actions)
-        next_q_value_shared = shared.rewards + args.gamma * (1 - shared.terminations) * qf1_next_target_shared
-    qf1_a_values_shared = qf1(shared.observations, shared.actions)
-    qf1_shared_loss = F.mse_loss(qf1_a_values_shared, next_q_value_shared, reduction="none")
-    qf1_shared_loss = qf1_shared_loss.unflatten(1, (n_agents - 1, -1)).mean(2).sum(1)  # (n_agents,): summed over k
-    check_finite("seac/qf1_shared_loss", qf1_shared_loss)
+    qf1_shared_loss = torch.zeros_like(qf1_loss)
+    if args.seac_lambda > 0:
+        with torch.no_grad():
+            shared_next_actions = target_actor(per_slot(shared.next_observations))  # every slot's agent, all pairs at once
+            shared_next_actions = per_critic(shared_next_actions)  # (n_agents, (n_agents - 1) * s, n_agents * act_dim)
+            qf1_next_target_shared = qf1_target(shared.next_observations, shared_next_actions)
+            next_q_value_shared = shared.rewards + args.gamma * (1 - shared.terminations) * qf1_next_target_shared
+        qf1_a_values_shared = qf1(shared.observations, shared.actions)
+        qf1_shared_loss = F.mse_loss(qf1_a_values_shared, next_q_value_shared, reduction="none")
+        qf1_shared_loss = qf1_shared_loss.unflatten(1, (n_agents - 1, -1)).mean(2).sum(1)  # (n_agents,): summed over k
+        check_finite("seac/qf1_shared_loss", qf1_shared_loss)
     q_optimizer.zero_grad()
     (qf1_loss + args.seac_lambda * qf1_shared_loss).sum().backward()
     q_optimizer.step()

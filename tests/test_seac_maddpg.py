@@ -120,11 +120,13 @@ def test_lambda_zero_is_exactly_the_parent(module, parent):
     envs = fake_envs()
     data = batch()
     seac, base = Learner(module, envs), Learner(parent, envs)
-    for k in range(4):
-        torch.manual_seed(k)
-        base.update(data, base_args(), update_actor=k % 2 == 0)
-        torch.manual_seed(k)
-        seac.update(data, base_args(seac_lambda=0.0), update_actor=k % 2 == 0)
+    streams = []
+    for learner, args in ((base, base_args()), (seac, base_args(seac_lambda=0.0))):
+        torch.manual_seed(0)  # once: the random stream (smoothing noise) must stay the parent's over the updates too
+        for k in range(4):
+            learner.update(data, args, update_actor=k % 2 == 0)
+        streams.append(torch.randn(5))
+    torch.testing.assert_close(streams[0], streams[1], rtol=0, atol=0)
     for name, net in base.networks().items():
         for p, q in zip(net.parameters(), seac.networks()[name].parameters()):
             assert torch.equal(p, q), name
