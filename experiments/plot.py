@@ -61,12 +61,15 @@ def main():
     parser.add_argument("folders", nargs="+")
     parser.add_argument("--out", default="curves.png")
     parser.add_argument("--title", default="")
+    parser.add_argument("--names", nargs="*", default=None, help="only the runs of these NAMEs (default: every run found)")
     parser.add_argument("--last", type=int, default=5, help="evaluations averaged for the final performance")
     parser.add_argument(
         "--reference", nargs="*", default=[], help="LABEL=SUCCESS_RATE dashed lines, e.g. 'potential field=0.788'"
     )
     args = parser.parse_args()
     runs = load(args.folders)
+    if args.names is not None:
+        runs = {name: runs[name] for name in args.names if name in runs}
     if not runs:
         raise SystemExit(f"no evaluation logs under {args.folders}")
     rng = np.random.default_rng(0)
