@@ -71,6 +71,11 @@ class FlockingConfig:
     """penalty per step, times the fraction of the other agents an agent is not connected to"""
     success_bonus: float = 5.0
     """bonus every agent gets on the step the episode succeeds"""
+    reward_scale: float = 1.0
+    """every reward term is multiplied by it (a study knob: the learners and eta are not scale-invariant)"""
+    terminate_on_failure: bool = True
+    """end the episode at its first contact or flock break (that step's penalties included): success is then still
+    possible in every non-terminal state, so the state is Markov; False runs a failed episode on to max_cycles"""
     sensing_radius: float | None = None
     """None: every agent sees all others; a distance: others farther than it are zeroed and flagged unseen"""
     render_mode: str | None = None
@@ -84,7 +89,7 @@ class FlockingConfig:
         if isinstance(self.max_cycles, bool) or not isinstance(self.max_cycles, (int, np.integer)) or self.max_cycles < 1:
             raise ValueError(f"max_cycles must be an integer >= 1, got {self.max_cycles!r}")
         positive = ["dt", "agent_radius", "max_accel", "max_speed", "spawn_spacing", "flock_radius", "target_radius"]
-        positive += ["target_distance_min", "render_size"]
+        positive += ["target_distance_min", "render_size", "reward_scale"]
         for name in positive:
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
@@ -264,19 +269,21 @@ class FlockingCore:
         self.ever_collided |= contacts.any(axis=-1)
         self.ever_broken |= broken
         inside = self.distances <= 0.0
-        success = inside.all(axis=-1) & ~self.ever_collided & ~self.ever_broken
+        failed = self.ever_collided | self.ever_broken
+        success = inside.all(axis=-1) & ~failed
+        scale = cfg.reward_scale
         info = {
-            "reward_progress": cfg.progress_coef * (previous_distances - self.distances),
-            "reward_collision": -cfg.collision_penalty * contacts,
-            "reward_flock": -cfg.flock_penalty * disconnected,
-            "reward_success": np.repeat(cfg.success_bonus * success[:, None], self.n_agents, axis=1).astype(np.float64),
+            "reward_progress": scale * cfg.progress_coef * (previous_distances - self.distances),
+            "reward_collision": -scale * cfg.collision_penalty * contacts,
+            "reward_flock": -scale * cfg.flock_penalty * disconnected,
+            "reward_success": np.repeat(scale * cfg.success_bonus * success[:, None], self.n_agents, axis=1),
             "contacts": contacts,
             "flock_broken": broken,
             "inside": inside,
             "is_success": success,
         }
         rewards = info["reward_progress"] + info["reward_collision"] + info["reward_flock"] + info["reward_success"]
-        terminated = success
+        terminated = success | (failed if cfg.terminate_on_failure else False)
         truncated = (self.steps >= cfg.max_cycles) & ~terminated
         return self.observations(), rewards.astype(np.float32), terminated, truncated, info
 

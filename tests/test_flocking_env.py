@@ -152,13 +152,54 @@ def test_success_terminates_with_bonus_only_when_clean():
     _, rewards, terminated, truncated, info = core.step(np.zeros((1, 4, 2)))
     assert terminated[0] and not truncated[0] and info["is_success"][0]
     np.testing.assert_allclose(info["reward_success"][0], core.config.success_bonus)
-    # the same arrival after a collision earlier in the episode is not a success
-    core = make_core()
+    # without termination on failure, the same arrival after a collision earlier in the episode is not a success
+    core = make_core(terminate_on_failure=False)
     place(core, [[0.0, 0.0], [0.05, 0.0], [0.0, 0.3], [0.3, 0.3]])
-    core.step(np.zeros((1, 4, 2)))
+    _, _, terminated, _, _ = core.step(np.zeros((1, 4, 2)))
+    assert not terminated[0]
     place(core, inside + 2.0, target=(2.0, 2.0))
     _, _, terminated, _, info = core.step(np.zeros((1, 4, 2)))
     assert not terminated[0] and not info["is_success"][0] and np.all(info["reward_success"] == 0)
+
+
+@pytest.mark.parametrize(
+    "failure",
+    [
+        [[0.0, 0.0], [0.05, 0.0], [0.0, 0.3], [0.3, 0.3]],  # agents 0 and 1 in contact
+        [[0.0, 0.0], [0.3, 0.0], [0.0, 0.3], [3.0, 3.0]],  # agent 3 cut off from the flock
+    ],
+    ids=["contact", "flock break"],
+)
+def test_the_first_failure_terminates_the_episode_with_its_penalty(failure):
+    """The Markov fix: success needs a clean episode, so the first contact or flock break ends it (not a success, no
+    bonus, that step's penalty paid); every state an episode goes on from can still succeed."""
+    core = make_core()
+    place(core, SQUARE)
+    _, _, terminated, _, _ = core.step(np.zeros((1, 4, 2)))
+    assert not terminated[0]  # a clean step goes on
+    place(core, failure)
+    _, rewards, terminated, truncated, info = core.step(np.zeros((1, 4, 2)))
+    assert terminated[0] and not truncated[0] and not info["is_success"][0]
+    assert np.all(info["reward_success"] == 0) and (rewards[0] < info["reward_progress"][0]).any()
+    env = flocking_env.make_vec_env("flocking_v0", 1, 0, {"accel_noise": 0.0})
+    env.core.positions[0] = np.asarray(failure, dtype=np.float64)
+    env.core._update_geometry()
+    _, _, terminations, truncations, infos = env.step(np.zeros((1, 4, 2), dtype=np.float32))
+    assert terminations.all() and not truncations.any() and infos["episode"]["done"][0]
+    assert infos["episode"]["success"][0] == 0 and infos["episode"]["length"][0] == 1
+
+
+def test_reward_scale_multiplies_every_term():
+    runs = []
+    for scale in (1.0, 10.0):
+        core = make_core(reward_scale=scale)
+        place(core, [[0.0, 0.0], [0.05, 0.0], [0.0, 0.3], [3.0, 3.0]], velocities=[[1.0, 0.0]] * 4)
+        runs.append(core.step(np.zeros((1, 4, 2))))
+    (_, rewards1, _, _, info1), (_, rewards10, _, _, info10) = runs
+    for term in ("reward_progress", "reward_collision", "reward_flock", "reward_success"):
+        np.testing.assert_allclose(info10[term], 10.0 * info1[term])
+    assert (info1["reward_collision"] != 0).any() and (info1["reward_flock"] != 0).any()
+    np.testing.assert_allclose(rewards10, 10.0 * rewards1, rtol=1e-6)
 
 
 def test_time_limit_is_truncation_not_termination():
@@ -217,6 +258,8 @@ def test_batched_core_and_parallel_env_give_identical_trajectories():
         np.testing.assert_array_equal(np.array(list(rewards.values()), dtype=np.float32), core_rewards[0])
         assert all(v == terminated[0] for v in terminations.values())
         assert all(v == truncated[0] for v in truncations.values())
+        if terminated[0] or truncated[0]:  # random actions soon end an episode with a contact or a flock break
+            break
 
 
 def test_batched_core_is_reproducible_for_a_seed():
@@ -311,6 +354,8 @@ def test_bad_kwargs_raise_clear_errors():
         flocking_env.parallel_env(max_speed=-1.0)
     with pytest.raises(ValueError, match="render_mode"):
         flocking_env.parallel_env(render_mode="human")
+    with pytest.raises(ValueError, match="reward_scale"):
+        flocking_env.parallel_env(reward_scale=0.0)
 
 
 # Rendering -------------------------------------------------------------------------------------------------------------
@@ -346,5 +391,5 @@ def test_calibration_ordering():
         for policy in (flocking_env.random_policy, flocking_env.greedy_policy, flocking_env.potential_field_policy)
     )
     assert random["success"].mean() == 0.0
-    assert 0.4 < apf["success"].mean() < 0.97 and apf["return"].mean() > random["return"].mean() + 10
+    assert 0.4 < apf["success"].mean() < 0.97 and apf["return"].mean() > random["return"].mean() + 3
     assert greedy["success"].mean() < apf["success"].mean() and (greedy["collisions"] > 0).mean() > 0.5

@@ -202,5 +202,5 @@ def test_short_run_learns(script, tmp_path):
     assert result.returncode == 0, result.stderr
     final_return, final_success = (float(x) for x in eval_lines(result.stdout)[-1][1:])
     baseline = flocking_env.evaluate_policy(flocking_env.random_policy, 32, n_agents=2, **EASY)["return"].mean()
-    assert final_return > baseline + 10, (final_return, baseline)
+    assert final_return > baseline + 4, (final_return, baseline)  # a success is worth about 6, a random episode -0.6
     assert final_success > 0.25
