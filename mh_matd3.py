@@ -381,9 +381,11 @@ def update(
     expected_optimizer,
     args,
     update_actor,
+    diagnose=False,
 ):
     """One training update of all agents on a minibatch, in the order of Algorithm 1; returns per-agent logs.
-    The actors, the expected-action policies and the targets move only when update_actor (every policy_frequency updates)."""
+    The actors, the expected-action policies and the targets move only when update_actor (every policy_frequency updates).
+    With diagnose, also measures the mechanism (the gradients of both actor terms, the gate's gap, mu's saturation)."""
     n_agents = data.rewards.shape[0]
     rewards = data.rewards.sum(0, keepdim=True).expand(n_agents, -1) if args.global_reward else data.rewards
     logs = {}
@@ -391,8 +393,8 @@ def update(
     if update_actor:
         # expected actions for every agent i from every mu_j, j != i
         with torch.no_grad():
-            # mu_j(o, i) for every agent i: (n_agents, n_agents - 1, batch, act_dim)
-            expected_for_me = expected_of(expected_actor(joint(data.observations)))
+            expected = expected_actor(joint(data.observations))  # mu_i(o): (n_agents, batch, n_agents - 1, act_dim)
+            expected_for_me = expected_of(expected)  # mu_j(o, i) for every agent i: (n_agents, n_agents - 1, batch, act_dim)
             # Q_i(o, a_i = mu_j(o, i)) for all n - 1 proposals in one critic call: the proposals are folded into the
             # batch axis, so the joint observations and the buffer actions are repeated once per proposal
             batch = data.actions.shape[1]
@@ -413,6 +415,15 @@ def update(
         alpha = args.beta * q_own.detach().abs().mean(1)  # (n_agents,)
         mh_actor_loss = alpha * mh_help_loss + (0 if args.no_marl else actor_loss)
         check_finite("mh/actor_loss", mh_actor_loss)
+        if diagnose:  # what moves pi_i: both terms' gradients with respect to its output, and why (docs/mh_maddpg.md)
+            actor_grad = torch.autograd.grad(actor_loss.sum(), pi, retain_graph=True)[0]  # (n_agents, batch, act_dim)
+            help_grad = torch.autograd.grad((alpha * mh_help_loss).sum(), pi, retain_graph=True)[0]
+            logs["mh/actor_grad_norm"] = torch.linalg.vector_norm(actor_grad, dim=(1, 2))
+            logs["mh/help_grad_norm"] = torch.linalg.vector_norm(help_grad, dim=(1, 2))
+            logs["mh/help_to_actor_grad_ratio"] = logs["mh/help_grad_norm"] / logs["mh/actor_grad_norm"]
+            logs["mh/median_gap"] = (q_own.detach()[:, None] - q_expected).flatten(1).median(1).values
+            saturated = ((expected - expected_actor.action_bias) / expected_actor.action_scale).abs() > 0.95
+            logs["mh/expected_saturated_fraction"] = saturated.float().mean(dim=(1, 2, 3))
         actor_optimizer.zero_grad()
         mh_actor_loss.sum().backward()
         actor_optimizer.step()
@@ -677,6 +688,7 @@ if __name__ == "__main__":
                     expected_optimizer,
                     args,
                     update_actor,
+                    iteration % 100 == 0,  # diagnose: the mh/ gradient logs
                 )
             except FloatingPointError as err:  # stop at once; the weights are still those of the last finite update
                 writer.close()

@@ -63,7 +63,8 @@ class Learner:
 
     def __init__(self, module, envs, seed=0, lr=1e-3, fused=False):
         self.module = module
-        self.names = [p for p in inspect.signature(module.update).parameters if p not in ("data", "args", "update_actor")]
+        skip = ("data", "args", "update_actor", "diagnose")
+        self.names = [p for p in inspect.signature(module.update).parameters if p not in skip]
         torch.manual_seed(seed)
         self.parts = {}
         for name in self.names:

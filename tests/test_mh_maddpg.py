@@ -6,7 +6,7 @@ from types import SimpleNamespace
 
 import pytest
 import torch
-from helpers import batch, fake_envs
+from helpers import Learner, batch, fake_envs
 
 import maddpg
 import mh_maddpg
@@ -181,3 +181,50 @@ def test_help_pulls_pi_toward_expected_actions():
     setup[5][2].step = lambda: None  # hold every mu_j still: pi_i must move toward mu_j(o, i)
     logs = [mh_update(data, setup, mh_args(beta=50.0, no_marl=True, no_selectivity=True)) for _ in range(30)]
     assert logs[-1]["mh/expected_distance"].mean() < logs[0]["mh/expected_distance"].mean()
+
+
+# The instrumentation (every 100 updates in a run) ----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("module", ["mh_maddpg", "mh_matd3"])
+def test_diagnostics_measure_both_gradients_the_gap_and_saturation_without_changing_the_update(module):
+    module = __import__(module)
+    envs = fake_envs()
+    data = batch(b=32)
+    learner, twin = Learner(module, envs), Learner(module, envs)
+    actor, qf1, expected_actor = learner["actor"], learner["qf1"], learner["expected_actor"]
+    args = mh_args(beta=1.5, policy_noise=0.2, noise_clip=0.5)
+    with torch.no_grad():
+        expected_actor.fc_mu.bias[1] += 100.0  # agent 1's proposals saturate, the others' stay inside
+    # the same quantities by hand, before the update moves anything
+    pi = actor(data.observations)
+    joint_obs = module.joint(data.observations)
+    q_own = qf1(joint_obs, module.joint_with_own(data.actions, pi))
+    with torch.no_grad():
+        mu = expected_actor(joint_obs)
+        expected_for_me = module.expected_of(mu)
+        q_expected = torch.stack(
+            [qf1(joint_obs, module.joint_with_own(data.actions, expected_for_me[:, k])) for k in range(2)], 1
+        )
+    alpha = 1.5 * q_own.detach().abs().mean(1)
+    help_value, _, _ = module.help_loss(pi, expected_for_me, q_own.detach(), q_expected, 0.05)
+    actor_grad = torch.autograd.grad(-q_own.mean(1).sum(), pi, retain_graph=True)[0]
+    help_grad = torch.autograd.grad((alpha * help_value).sum(), pi)[0]
+    torch.manual_seed(0)  # the same smoothing noise (mh_matd3) in both updates
+    logs = module.update(data, *(learner.parts[name] for name in learner.names), args, True, diagnose=True)
+    torch.testing.assert_close(logs["mh/actor_grad_norm"], actor_grad.flatten(1).norm(dim=1))
+    torch.testing.assert_close(logs["mh/help_grad_norm"], help_grad.flatten(1).norm(dim=1))
+    torch.testing.assert_close(logs["mh/help_to_actor_grad_ratio"], logs["mh/help_grad_norm"] / logs["mh/actor_grad_norm"])
+    gaps = (q_own.detach()[:, None] - q_expected).flatten(1)
+    torch.testing.assert_close(logs["mh/median_gap"], gaps.median(1).values)
+    saturation = logs["mh/expected_saturated_fraction"]
+    assert saturation[1] == 1.0 and saturation[0] < 0.5 and saturation[2] < 0.5
+    # measuring changes nothing: the twin learner, updated without diagnose, ends with the same weights
+    with torch.no_grad():
+        twin["expected_actor"].fc_mu.bias[1] += 100.0
+    torch.manual_seed(0)
+    plain = twin.update(data, args, update_actor=True)
+    assert "mh/actor_grad_norm" not in plain
+    for name, net in learner.networks().items():
+        for p, q in zip(net.parameters(), twin.networks()[name].parameters()):
+            assert torch.equal(p, q), name

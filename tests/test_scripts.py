@@ -202,5 +202,7 @@ def test_short_run_learns(script, tmp_path):
     assert result.returncode == 0, result.stderr
     final_return, final_success = (float(x) for x in eval_lines(result.stdout)[-1][1:])
     baseline = flocking_env.evaluate_policy(flocking_env.random_policy, 32, n_agents=2, **EASY)["return"].mean()
-    assert final_return > baseline + 4, (final_return, baseline)  # a success is worth about 6, a random episode -0.6
+    # on the Markov env a random episode ends at its first failure (return about -0.6) and a success is worth about 5.5,
+    # so 25% success is the binding bar; the return must beat random too
+    assert final_return > baseline + 1, (final_return, baseline)
     assert final_success > 0.25
