@@ -4,56 +4,168 @@
 
 Reads every `logs/NAME__SEED.log` under the given folders (the evaluation lines the scripts print), groups runs by
 NAME, and draws evaluation success rate (fifth-root y scale, as the paper) and evaluation return (symmetric-log y
-scale) against environment steps: the mean over seeds with a 95% bootstrap confidence band. Prints a markdown table
-of final performance (the mean of each run's last --last evaluations): mean +- std over seeds, and the IQM
-(interquartile mean, 25% trimmed) with a 95% bootstrap CI.
+scale) against environment steps: the IQM (interquartile mean) over seeds with a 95% confidence band. Prints a
+markdown table of final performance (the mean of each run's last --last evaluations): mean +- std over seeds, and
+the mean and the IQM with 95% CIs; with --improvement-of NAME, a second table of the probability that NAME's final
+performance beats each other run's. Statistics by rliable (Agarwal et al. 2021): stratified bootstrap percentile CIs
+over seeds, seeded, so a table is the same on every call.
+
+Figures never mix commits silently: the logs must all record the same git commit (their second line), or plot.py
+stops with one line unless --allow-mixed-commits. A "+dirty" commit counts as its base commit (the uncommitted changes
+are not recorded, so two dirty runs could not be told apart either); the note under the table says how many runs
+were dirty. Logs that record no commit (written before run.py recorded it) count as one commit, "unrecorded".
 """
 
 import argparse
 import glob
 import os
 import re
-from collections import defaultdict
+import warnings
+from collections import Counter, defaultdict
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from rliable import library as rly  # noqa: E402
+from rliable import metrics  # noqa: E402
 
 EVAL_LINE = re.compile(r"global_step=(\d+), SPS=\d+, eval_return=(\S+), eval_success_rate=(\S+)")
+COMMIT_LINE = re.compile(r"^# git commit (\S+)$", re.MULTILINE)
+SUCCESS, RETURN = 2, 1  # columns of a run's evaluations: step, return, success
 
 
 def load(folders):
-    """{name: {seed: array (evaluations, 3) of step, return, success}}"""
-    runs = defaultdict(dict)
+    """({name: {seed: array (evaluations, 3) of step, return, success}}, {name: {seed: git commit of the run}})"""
+    runs, commits = defaultdict(dict), defaultdict(dict)
     for folder in folders:
         for path in sorted(glob.glob(os.path.join(folder, "logs", "*__*.log"))):
             name, seed = os.path.basename(path)[: -len(".log")].rsplit("__", 1)
-            rows = [tuple(float(x) for x in m.groups()) for m in EVAL_LINE.finditer(open(path).read())]
+            text = open(path).read()
+            rows = [tuple(float(x) for x in m.groups()) for m in EVAL_LINE.finditer(text)]
             if rows:
                 runs[name][int(seed)] = np.array(rows)
-    return runs
+                commit = COMMIT_LINE.search(text)
+                commits[name][int(seed)] = commit.group(1) if commit else "unrecorded"
+    return runs, commits
 
 
-def trim_mean(x, proportion=0.25, axis=-1):
-    """Mean after cutting int(proportion * n) values from each end (scipy.stats.trim_mean)."""
-    x = np.sort(x, axis=axis)
-    n = x.shape[axis]
-    cut = int(proportion * n)
-    return np.take(x, np.arange(cut, n - cut), axis=axis).mean(axis=axis)
+def check_commits(commits, allow_mixed):
+    """The one-line note on the commits behind the runs; exits with one line when they differ, unless allow_mixed."""
+    every = [commit for seeds in commits.values() for commit in seeds.values()]
+    bases = Counter(commit.removesuffix("+dirty") for commit in every)
+    listing = ", ".join(f"{base[:12]} ({count} runs)" for base, count in bases.most_common())
+    if len(bases) > 1 and not allow_mixed:
+        error = f"the logs record {len(bases)} git commits: {listing}; rerun at one commit or pass --allow-mixed-commits"
+        raise SystemExit(f"plot.py: error: {error}")
+    dirty = sum(commit.endswith("+dirty") for commit in every)
+    return f"git commit {listing}" + (f", {dirty} of them with uncommitted changes (+dirty)" if dirty else "")
 
 
-def bootstrap_ci(values, statistic, rng, resamples=2000):
-    """95% percentile bootstrap CI of statistic over the seeds (last axis of values)."""
-    idx = rng.integers(0, values.shape[-1], size=(resamples, values.shape[-1]))
-    stats = statistic(values[..., idx], axis=-1)
-    return np.percentile(stats, 2.5, axis=-1), np.percentile(stats, 97.5, axis=-1)
+def curves(seeds):
+    """array (evaluations, 3, seeds) of every seed's evaluations, cut to the shortest run."""
+    length = min(len(r) for r in seeds.values())
+    return np.stack([r[:length] for r in seeds.values()], axis=-1)
+
+
+def final_scores(seeds, last):
+    """array (seeds, 3): each run's mean over its last `last` evaluations (column 0 is the step)."""
+    return curves(seeds)[-last:].mean(0).T
+
+
+def iqm_and_mean(scores):
+    """rliable's IQM and mean of a (runs, tasks) score matrix."""
+    return np.array([metrics.aggregate_iqm(scores), metrics.aggregate_mean(scores)])
+
+
+def iqm_per_step(scores):
+    """rliable's aggregate_iqm at every evaluation of a (runs, tasks, evaluations) score array, vectorized over the
+    evaluations: the same 25% trimmed mean over runs and tasks (scipy.stats.trim_mean's cut), in numpy, because a
+    scipy call per evaluation and bootstrap resample takes minutes per figure."""
+    flat = np.sort(scores.reshape(-1, scores.shape[-1]), axis=0)  # (runs * tasks, evaluations)
+    cut = int(0.25 * len(flat))
+    return flat[cut : len(flat) - cut].mean(0)
+
+
+def interval_estimates(score_dict, statistic, reps):
+    """rliable's point estimates and stratified bootstrap 95% percentile CIs, with a fixed random state."""
+    with warnings.catch_warnings():  # arch (under rliable) deprecates the RandomState that rliable hands it
+        warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)
+        return rly.get_interval_estimates(score_dict, statistic, reps=reps, random_state=np.random.RandomState(0))
+
+
+def final_table(runs, last, reps):
+    """Markdown lines: per run name, seeds, then for success rate and return: mean +- std [95% CI], IQM [95% CI]."""
+    lines = [
+        "| algorithm | seeds | final success rate, mean +- std [95% CI] | IQM [95% CI] "
+        "| final return, mean +- std [95% CI] | IQM [95% CI] |",
+        "|---|---|---|---|---|---|",
+    ]
+    finals = {name: final_scores(seeds, last) for name, seeds in runs.items()}
+    cells = defaultdict(list)
+    for col in (SUCCESS, RETURN):
+        points, cis = interval_estimates({name: f[:, col : col + 1] for name, f in finals.items()}, iqm_and_mean, reps)
+        for name, f in finals.items():
+            (iqm, mean), ((iqm_low, mean_low), (iqm_high, mean_high)) = points[name], cis[name]
+            cells[name].append(f"{mean:.2f} +- {f[:, col].std():.2f} [{mean_low:.2f}, {mean_high:.2f}]")
+            cells[name].append(f"{iqm:.2f} [{iqm_low:.2f}, {iqm_high:.2f}]")
+    lines += [f"| {name} | {len(runs[name])} | " + " | ".join(cells[name]) + " |" for name in runs]
+    return lines
+
+
+def improvement_table(runs, of, last, reps):
+    """Markdown lines: the probability that run name `of` beats each other run name in final success rate and return
+    (P(X > Y) over pairs of seeds, ties counting one half), with stratified bootstrap 95% CIs."""
+    if of not in runs:
+        raise SystemExit(f"plot.py: error: --improvement-of {of}: no such run name (have: {', '.join(runs)})")
+    finals = {name: final_scores(seeds, last) for name, seeds in runs.items()}
+    lines = [f"| P({of} > baseline) | final success rate [95% CI] | final return [95% CI] |", "|---|---|---|"]
+    for name in finals:
+        if name == of:
+            continue
+        cells = []
+        for col in (SUCCESS, RETURN):
+            pair = {name: (finals[of][:, col : col + 1], finals[name][:, col : col + 1])}
+            points, cis = interval_estimates(pair, metrics.probability_of_improvement, reps)
+            cells.append(f"{points[name]:.2f} [{cis[name][0, 0]:.2f}, {cis[name][1, 0]:.2f}]")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def fifth_root_scale(ax):
     ax.set_yscale("function", functions=(lambda y: np.sign(y) * np.abs(y) ** 0.2, lambda y: np.sign(y) * np.abs(y) ** 5))
     ax.set_yticks([0, 0.01, 0.1, 0.3, 0.6, 1.0])
+
+
+def draw(runs, out, title="", references=(), labels=None, reps=2000):
+    """Save to out the success-rate and return curves of every run name: IQM over seeds and a 95% CI band."""
+    labels = labels or {}
+    fig, (ax_s, ax_r) = plt.subplots(1, 2, figsize=(11, 4))
+    for name, seeds in runs.items():
+        c = curves(seeds)  # (evaluations, 3, seeds)
+        steps = c[:, 0, 0]
+        for ax, col in ((ax_s, SUCCESS), (ax_r, RETURN)):
+            points, cis = interval_estimates({name: c[:, col].T[:, None, :]}, iqm_per_step, reps)  # (seeds, 1 task, steps)
+            (line,) = ax.plot(steps, points[name], label=f"{labels.get(name, name)} ({len(seeds)} seeds)")
+            ax.fill_between(steps, cis[name][0], cis[name][1], color=line.get_color(), alpha=0.2)
+    for reference in references:
+        label, _, value = reference.rpartition("=")
+        ax_s.axhline(float(value), color="grey", linestyle="--", linewidth=1, label=label)
+    fifth_root_scale(ax_s)
+    ax_s.set_ylim(0, 1)
+    ax_r.set_yscale("symlog")
+    ax_s.set_ylabel("evaluation success rate (IQM)")
+    ax_r.set_ylabel("evaluation return, mean over agents (IQM)")
+    for ax in (ax_s, ax_r):
+        ax.set_xlabel("environment steps")
+        ax.grid(alpha=0.3)
+    ax_s.legend(loc="upper left", fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
 
 
 def main():
@@ -66,48 +178,22 @@ def main():
     parser.add_argument(
         "--reference", nargs="*", default=[], help="LABEL=SUCCESS_RATE dashed lines, e.g. 'potential field=0.788'"
     )
+    parser.add_argument("--improvement-of", default=None, help="also print P(this NAME > each other NAME), final performance")
+    parser.add_argument("--allow-mixed-commits", action="store_true", help="plot logs that record different git commits")
+    parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples behind every confidence interval")
     args = parser.parse_args()
-    runs = load(args.folders)
+    runs, commits = load(args.folders)
     if args.names is not None:
         runs = {name: runs[name] for name in args.names if name in runs}
     if not runs:
         raise SystemExit(f"no evaluation logs under {args.folders}")
-    rng = np.random.default_rng(0)
-    fig, (ax_s, ax_r) = plt.subplots(1, 2, figsize=(11, 4))
-    print("| algorithm | seeds | final success rate, mean +- std | IQM [95% CI] | final return, mean +- std | IQM [95% CI] |")
-    print("|---|---|---|---|---|---|")
-    for name, seeds in runs.items():
-        length = min(len(r) for r in seeds.values())
-        curves = np.stack([r[:length] for r in seeds.values()], axis=-1)  # (evaluations, 3, seeds)
-        steps = curves[:, 0, 0]
-        for ax, col in ((ax_s, 2), (ax_r, 1)):
-            low, high = bootstrap_ci(curves[:, col], np.mean, rng)
-            (line,) = ax.plot(steps, curves[:, col].mean(-1), label=f"{name} ({len(seeds)} seeds)")
-            ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.2)
-        final = curves[-args.last :].mean(0)  # (3, seeds)
-        cells = []
-        for col, fmt in ((2, "{:.2f}"), (1, "{:.2f}")):
-            iqm_low, iqm_high = bootstrap_ci(final[col], trim_mean, rng)
-            cells.append(f"{fmt.format(final[col].mean())} +- {fmt.format(final[col].std())}")
-            cells.append(f"{fmt.format(trim_mean(final[col]))} [{fmt.format(iqm_low)}, {fmt.format(iqm_high)}]")
-        print(f"| {name} | {len(seeds)} | " + " | ".join(cells) + " |")
-    for reference in args.reference:
-        label, _, value = reference.rpartition("=")
-        ax_s.axhline(float(value), color="grey", linestyle="--", linewidth=1, label=label)
-    fifth_root_scale(ax_s)
-    ax_s.set_ylim(0, 1)
-    ax_r.set_yscale("symlog")
-    ax_s.set_ylabel("evaluation success rate")
-    ax_r.set_ylabel("evaluation return (mean over agents)")
-    for ax in (ax_s, ax_r):
-        ax.set_xlabel("environment steps")
-        ax.grid(alpha=0.3)
-    ax_s.legend(loc="upper left", fontsize=8)
-    fig.suptitle(args.title)
-    fig.tight_layout()
-    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-    fig.savefig(args.out, dpi=110)
-    print(f"\nfinal = mean of each run's last {args.last} evaluations; figure: {args.out}")
+    note = check_commits({name: commits[name] for name in runs}, args.allow_mixed_commits)
+    lines = final_table(runs, args.last, args.reps)
+    if args.improvement_of is not None:
+        lines += ["", *improvement_table(runs, args.improvement_of, args.last, args.reps)]
+    print("\n".join(lines))
+    draw(runs, args.out, args.title, args.reference, reps=args.reps)
+    print(f"\nfinal = mean of each run's last {args.last} evaluations; {note}; figure: {args.out}")
 
 
 if __name__ == "__main__":

@@ -34,25 +34,38 @@ def git_commit():
     return commit.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
 
 
+def run_logged(cmd, log_path, cwd, env, on_start=None):
+    """Run cmd in cwd with its output in log_path, whose first lines are the command and the git commit; on_start gets
+    the process id once it runs. Returns the exit code and the wall time in seconds."""
+    start = time.time()
+    with open(log_path, "w") as log:
+        log.write(shlex.join(cmd) + "\n")
+        log.write(f"# git commit {git_commit()}\n")
+        log.flush()
+        process = subprocess.Popen(cmd, cwd=cwd, stdout=log, stderr=subprocess.STDOUT, env=env)
+        if on_start is not None:
+            on_start(process.pid)
+        code = process.wait()
+    return code, time.time() - start
+
+
+def last_line(log_path):
+    """The last non-blank line of a log ("(empty)" when it has none), which says why a run failed."""
+    with open(log_path) as log:
+        lines = [line.strip() for line in log if line.strip()]
+    return lines[-1] if lines else "(empty)"
+
+
 def launch(script_spec, seed, out, extra, threads):
     script, _, own_flags = script_spec.partition(":")
     flags = shlex.split(own_flags)
     name = next((flags[i + 1] for i, f in enumerate(flags[:-1]) if f == "--exp-name"), script[: -len(".py")])
     cmd = [sys.executable, os.path.join(ROOT, script), "--seed", str(seed), "--no-cuda", *flags, *extra]
     log_path = os.path.join(out, "logs", f"{name}__{seed}.log")
-    start = time.time()
-    with open(log_path, "w") as log:
-        log.write(" ".join(shlex.quote(c) for c in cmd) + "\n")
-        log.write(f"# git commit {git_commit()}\n")
-        log.flush()
-        code = subprocess.call(
-            cmd, cwd=out, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": str(threads)}
-        )
-    report = f"{name} seed {seed}: exit {code} after {time.time() - start:.0f} s -> {log_path}"
+    code, wall = run_logged(cmd, log_path, out, {**os.environ, "OMP_NUM_THREADS": str(threads)})
+    report = f"{name} seed {seed}: exit {code} after {wall:.0f} s -> {log_path}"
     if code != 0:  # say why, and let the other runs go on
-        with open(log_path) as log:
-            lines = [line.strip() for line in log if line.strip()]
-        report += f"\n    FAILED, its log ends: {lines[-1] if lines else '(empty)'}"
+        report += f"\n    FAILED, its log ends: {last_line(log_path)}"
     print(report, flush=True)
     return code
 
