@@ -36,17 +36,17 @@ def git_commit():
 
 def run_logged(cmd, log_path, cwd, env, on_start=None):
     """Run cmd in cwd with its output in log_path, whose first lines are the command and the git commit; on_start gets
-    the process id once it runs. Returns the exit code and the wall time in seconds."""
-    start = time.time()
+    the process id once it runs. Returns the exit code, the wall time in seconds and the commit."""
+    start, commit = time.time(), git_commit()
     with open(log_path, "w") as log:
         log.write(shlex.join(cmd) + "\n")
-        log.write(f"# git commit {git_commit()}\n")
+        log.write(f"# git commit {commit}\n")
         log.flush()
         process = subprocess.Popen(cmd, cwd=cwd, stdout=log, stderr=subprocess.STDOUT, env=env)
         if on_start is not None:
             on_start(process.pid)
         code = process.wait()
-    return code, time.time() - start
+    return code, time.time() - start, commit
 
 
 def last_line(log_path):
@@ -62,7 +62,7 @@ def launch(script_spec, seed, out, extra, threads):
     name = next((flags[i + 1] for i, f in enumerate(flags[:-1]) if f == "--exp-name"), script[: -len(".py")])
     cmd = [sys.executable, os.path.join(ROOT, script), "--seed", str(seed), "--no-cuda", *flags, *extra]
     log_path = os.path.join(out, "logs", f"{name}__{seed}.log")
-    code, wall = run_logged(cmd, log_path, out, {**os.environ, "OMP_NUM_THREADS": str(threads)})
+    code, wall, _ = run_logged(cmd, log_path, out, {**os.environ, "OMP_NUM_THREADS": str(threads)})
     report = f"{name} seed {seed}: exit {code} after {wall:.0f} s -> {log_path}"
     if code != 0:  # say why, and let the other runs go on
         report += f"\n    FAILED, its log ends: {last_line(log_path)}"

@@ -1,0 +1,398 @@
+"""Run the paper's figures (Qiu et al. 2023, Figs. 2-4) over 5 seeds, resumably, locally or on Slurm, and draw them.
+
+    python experiments/paper.py --dry-run                 # the 60 commands, one per line
+    python experiments/paper.py                           # run them here, --workers at a time; rerun to resume
+    python experiments/paper.py --slurm                   # or as one Slurm job array (submitit)
+    python experiments/paper.py --plot                    # docs/figures/paper_fig2.png ... and the tables
+
+The figures are data (FIGURES): 12 distinct configurations (CONFIGS), each run once per seed even where two figures
+share it (MADDPG is Fig. 2's baseline and Fig. 3's "no help"). Each run is
+`python SCRIPT --seed S --no-cuda --exp-name NAME [its flags] --env-kwargs JSON` in OUT/, logged by run.py's
+run_logged to OUT/logs/NAME__S.log (first lines: the command and the git commit) with OMP_NUM_THREADS=1. A run that
+ends writes OUT/logs/NAME__S.json (command, exit code, wall time, git commit); one that exited 0 with the same flags
+is skipped on a rerun, a failed or interrupted one is redone. OUT/logs/NAME__S.lock (created atomically, holding the
+host and the process ids of the runner and the run) keeps two invocations on one folder from running a job twice; a
+lock whose processes are all gone on this host is stale and taken over, one from another host counts as live (delete
+it by hand if that host died).
+"""
+
+import fcntl
+import json
+import math
+import os
+import shlex
+import shutil
+import socket
+import sys
+import threading
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+from dataclasses import dataclass
+
+import tyro
+from plot import check_commits, draw, final_table, improvement_table, load
+from run import ROOT, last_line, run_logged
+
+# NAME: (script, its flags); NAME is also the run's --exp-name, so logs and TensorBoard runs never collide
+CONFIGS = {
+    "mh_maddpg": ("mh_maddpg.py", ()),
+    "maddpg": ("maddpg.py", ()),
+    "maddpg_gr": ("maddpg.py", ("--global-reward",)),
+    "de_maddpg": ("de_maddpg.py", ()),
+    "seac_maddpg": ("seac_maddpg.py", ()),
+    "mh_maddpg_no_selectivity": ("mh_maddpg.py", ("--no-selectivity",)),
+    "mh_maddpg_no_marl": ("mh_maddpg.py", ("--no-marl",)),
+    "mh_matd3": ("mh_matd3.py", ()),
+    "matd3": ("matd3.py", ()),
+    "matd3_gr": ("matd3.py", ("--global-reward",)),
+    "de_matd3": ("de_matd3.py", ()),
+    "seac_matd3": ("seac_matd3.py", ()),
+}
+# figure: (title, {NAME: legend label}); the first NAME is the method, compared with each of the others
+FIGURES = {
+    "fig2": (
+        "Fig. 2: MH-MADDPG and the baselines",
+        {
+            "mh_maddpg": "MH-MADDPG",
+            "maddpg": "MADDPG",
+            "maddpg_gr": "MADDPG-GR",
+            "de_maddpg": "DE-MADDPG",
+            "seac_maddpg": "SEAC-MADDPG",
+        },
+    ),
+    "fig3": (
+        "Fig. 3: ablations of MH-MADDPG",
+        {
+            "mh_maddpg": "MH-MADDPG",
+            "maddpg": "no help (MADDPG)",
+            "mh_maddpg_no_selectivity": "no selectivity",
+            "mh_maddpg_no_marl": "no MARL",
+        },
+    ),
+    "fig4": (
+        "Fig. 4: MH-MATD3 and the baselines",
+        {
+            "mh_matd3": "MH-MATD3",
+            "matd3": "MATD3",
+            "matd3_gr": "MATD3-GR",
+            "de_matd3": "DE-MATD3",
+            "seac_matd3": "SEAC-MATD3",
+        },
+    ),
+}
+
+
+@dataclass
+class Args:
+    figures: tuple[str, ...] = tuple(FIGURES)
+    """the figures whose runs to do or draw: any of fig2 (MADDPG family), fig3 (ablations), fig4 (MATD3 family)"""
+    seeds: tuple[int, ...] = (1, 2, 3, 4, 5)
+    """the seeds of every configuration"""
+    total_timesteps: int | None = None
+    """environment steps of every run (default: the scripts' own, 300,000)"""
+    workers: int = os.cpu_count() or 1
+    """runs at a time on this machine (each gets one thread)"""
+    out: str = "results/paper"
+    """the output folder: logs/ (logs, records, locks), runs/ (TensorBoard), slurm/ (Slurm logs)"""
+    env_kwargs: str = "{}"
+    """JSON keyword arguments of the environment, passed to every run"""
+    dry_run: bool = False
+    """print the commands, one per line, and nothing else"""
+    slurm: bool = False
+    """submit the runs not finished yet as one Slurm job array (one task per run, one CPU each) instead"""
+    slurm_partition: str | None = None
+    """the Slurm partition (default: the cluster's)"""
+    slurm_timeout_min: int = 240
+    """the time limit of each Slurm array task, in minutes"""
+    track: bool = False
+    """log every run to wandb: one project, runs grouped by configuration (WANDB_RUN_GROUP) and tagged with figures"""
+    wandb_project_name: str = "mh-marl-paper"
+    """the wandb project of --track"""
+    plot: bool = False
+    """run nothing: draw FIGURES_DIR/paper_FIG.png from the logs in OUT and print each figure's tables"""
+    figures_dir: str = "docs/figures"
+    """where --plot writes the figures"""
+    last: int = 5
+    """--plot: evaluations averaged for the final performance"""
+    reps: int = 2000
+    """--plot: bootstrap resamples behind every confidence interval"""
+    allow_mixed_commits: bool = False
+    """--plot: draw a figure whose runs' logs record different git commits"""
+
+
+@dataclass(frozen=True)
+class Job:
+    """One run: configuration NAME at one seed, its command line and the environment variables it adds."""
+
+    name: str
+    seed: int
+    command: tuple[str, ...]
+    env: tuple[tuple[str, str], ...]
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What run_job did: "done" (ran), "skipped" (finished before), "elsewhere" (another process holds its lock)."""
+
+    status: str
+    exit_code: int | None = None
+    wall_s: float = 0.0
+    last_line: str = ""
+
+
+def check(args):
+    """Exit with one line on the first bad argument."""
+    unknown = [f for f in args.figures if f not in FIGURES]
+    errors = [f"--figures: unknown figure {unknown[0]} (known: {', '.join(FIGURES)})"] if unknown else []
+    if not args.figures or not args.seeds or len(set(args.seeds)) != len(args.seeds):
+        errors.append("--figures and --seeds need at least one value each, and the seeds must differ")
+    if args.total_timesteps is not None and args.total_timesteps < 1:
+        errors.append(f"--total-timesteps must be positive, got {args.total_timesteps}")
+    if args.workers < 1:
+        errors.append(f"--workers must be positive, got {args.workers}")
+    try:
+        if not isinstance(json.loads(args.env_kwargs), dict):
+            errors.append(f"--env-kwargs must be a JSON object, got {args.env_kwargs}")
+    except json.JSONDecodeError as err:
+        errors.append(f"--env-kwargs is not valid JSON ({err.msg}): {args.env_kwargs}")
+    if args.plot and (args.dry_run or args.slurm):
+        errors.append("--plot runs nothing: it goes without --dry-run and --slurm")
+    if args.slurm and not args.dry_run and shutil.which("sbatch") is None:
+        errors.append("--slurm: no sbatch on this machine's PATH")
+    if errors:
+        raise SystemExit(f"paper.py: error: {errors[0]}")
+
+
+def make_jobs(args):
+    """Every run of args.figures, seed by seed (so a partial matrix has every configuration), each configuration once."""
+    names = dict.fromkeys(name for figure in args.figures for name in FIGURES[figure][1])
+    jobs = []
+    for seed in args.seeds:
+        for name in names:
+            script, flags = CONFIGS[name]
+            command = [sys.executable, os.path.join(ROOT, script), "--seed", str(seed), "--no-cuda", "--exp-name", name]
+            command += [*flags, "--env-kwargs", args.env_kwargs]
+            if args.total_timesteps is not None:
+                command += ["--total-timesteps", str(args.total_timesteps)]
+            env = {"OMP_NUM_THREADS": "1"}
+            if args.track:
+                command += ["--track", "--wandb-project-name", args.wandb_project_name]
+                env["WANDB_RUN_GROUP"] = name
+                env["WANDB_TAGS"] = ",".join(figure for figure in FIGURES if name in FIGURES[figure][1])
+            jobs.append(Job(name, seed, tuple(command), tuple(env.items())))
+    return jobs
+
+
+def job_path(out, job, suffix):
+    """OUT/logs/NAME__SEED.SUFFIX: the run's log, record or lock."""
+    return os.path.join(out, "logs", f"{job.name}__{job.seed}.{suffix}")
+
+
+def finished(out, job):
+    """Whether the job's record says it exited 0 with the same flags (the interpreter and the checkout may move)."""
+    try:
+        with open(job_path(out, job, "json")) as f:
+            record = json.load(f)
+    except (OSError, ValueError):
+        return False
+    return record.get("exit_code") == 0 and record.get("command", [])[2:] == list(job.command[2:])
+
+
+def holder_alive(text):
+    """Whether the lock text "HOST PID [PID]" names a live process (one on another host cannot be checked: live)."""
+    host, *pids = text.split()
+    if host != socket.gethostname():
+        return True
+    for pid in pids:
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            continue
+        except PermissionError:  # alive, another user's
+            pass
+        return True
+    return False
+
+
+def acquire(lock):
+    """Create the lock file atomically with this host and process id; False when a live process holds it."""
+    while True:
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            with open(os.path.join(os.path.dirname(lock), ".lock-breaking"), "a") as mutex:
+                fcntl.flock(mutex, fcntl.LOCK_EX)  # one breaker at a time, so none deletes a lock just taken afresh
+                try:
+                    with open(lock) as f:
+                        text = f.read()
+                except FileNotFoundError:
+                    continue
+                if not text.strip() or holder_alive(text):  # empty: its holder is writing it now
+                    return False
+                os.remove(lock)  # stale: its processes are gone
+            continue
+        with os.fdopen(fd, "w") as f:
+            f.write(f"{socket.gethostname()} {os.getpid()}")
+        return True
+
+
+def run_job(job, out):
+    """Run one job under its lock unless it is finished; write its record when it ends. Returns its Outcome."""
+    lock = job_path(out, job, "lock")
+    if not acquire(lock):
+        return Outcome("elsewhere")
+    try:
+        if finished(out, job):
+            return Outcome("skipped")
+        log = job_path(out, job, "log")
+
+        def add_pid(pid):  # the run outlives a runner killed hard; its lock must too
+            with open(lock, "a") as f:
+                f.write(f" {pid}")
+
+        code, wall, commit = run_logged(list(job.command), log, out, {**os.environ, **dict(job.env)}, add_pid)
+        record = {"command": list(job.command), "exit_code": code, "wall_time_s": round(wall, 1), "git_commit": commit}
+        with open(job_path(out, job, "json.tmp"), "w") as f:
+            json.dump(record, f, indent=1)
+        os.replace(job_path(out, job, "json.tmp"), job_path(out, job, "json"))
+        return Outcome("done", code, wall, last_line(log) if code != 0 else "")
+    finally:
+        os.remove(lock)
+
+
+class Progress:
+    """The line "done D / running R / left L (failed F), ETA": redrawn in place on a terminal, printed anew on every
+    change otherwise; reports of finished runs go above it."""
+
+    def __init__(self, total, workers, stream=sys.stdout):
+        self.total, self.workers, self.stream = total, workers, stream
+        self.counts = dict.fromkeys(("done", "failed", "skipped", "elsewhere", "running"), 0)
+        self.walls = []
+        self.lock = threading.Lock()
+        self.tty = stream.isatty()
+
+    def line(self):
+        c = self.counts
+        left = self.total - sum(c.values())
+        eta = "?"
+        if self.walls:
+            seconds = sum(self.walls) / len(self.walls) * math.ceil((left + c["running"]) / self.workers)
+            eta = f"{int(seconds // 3600)}h{int(seconds % 3600 // 60):02d}m"
+        extra = ", ".join(f"{c[k]} {k}" for k in ("failed", "skipped", "elsewhere") if c[k])
+        return (
+            f"done {c['done'] + c['skipped']} / running {c['running']} / left {left}"
+            + (f" ({extra})" if extra else "")
+            + f", ETA {eta}"
+        )
+
+    def show(self, message=None):
+        with self.lock:
+            if self.tty:
+                self.stream.write("\r\033[K" + (message + "\n" if message else "") + self.line())
+            else:
+                self.stream.write((message + "\n" if message else "") + self.line() + "\n")
+            self.stream.flush()
+
+    def start(self):
+        with self.lock:
+            self.counts["running"] += 1
+        self.show()
+
+    def end(self, job, outcome, log):
+        with self.lock:
+            self.counts["running"] -= 1
+            failed = outcome.status == "done" and outcome.exit_code != 0
+            self.counts["failed" if failed else outcome.status] += 1
+            if outcome.status == "done":
+                self.walls.append(outcome.wall_s)
+        message = None
+        if outcome.status == "done":
+            message = f"{job.name} seed {job.seed}: exit {outcome.exit_code} after {outcome.wall_s:.0f} s -> {log}"
+            if failed:  # say why, and let the other runs go on
+                message += f"\n    FAILED, its log ends: {outcome.last_line}"
+        self.show(message)
+
+
+def run_local(jobs, out, workers):
+    """Run the jobs here, workers at a time, with a live progress line; the exit code is 1 if any run failed."""
+    progress = Progress(len(jobs), workers)
+
+    def work(job):
+        progress.start()
+        outcome = run_job(job, out)
+        progress.end(job, outcome, job_path(out, job, "log"))
+        return outcome
+
+    with ThreadPoolExecutor(workers) as pool:
+        pending = {pool.submit(work, job) for job in jobs}
+        while pending:
+            _, pending = wait(pending, timeout=30, return_when=FIRST_COMPLETED)
+            if progress.tty:
+                progress.show()  # the ETA moves on even when nothing finishes
+    if progress.tty:
+        progress.stream.write("\n")
+    if progress.counts["elsewhere"]:
+        print(f"{progress.counts['elsewhere']} runs were held by another invocation on {out}; rerun when it is done")
+    return 1 if progress.counts["failed"] else 0
+
+
+def submit_slurm(jobs, out, args, cluster="slurm"):
+    """Submit the jobs not finished yet as one job array, a task per run with its own log folder OUT/slurm/JOBID_TASK;
+    each task runs run_job, so locks and records work as they do here. cluster="debug" or "local" tries it here."""
+    import cloudpickle
+    import submitit
+
+    out = os.path.abspath(out)  # the tasks may start elsewhere
+    jobs = [job for job in jobs if not finished(out, job)]
+    if not jobs:
+        print(f"every run under {out} is finished")
+        return []
+    executor = submitit.AutoExecutor(folder=os.path.join(out, "slurm", "%j"), cluster=cluster)
+    executor.update_parameters(name="mh-marl-paper", timeout_min=args.slurm_timeout_min, cpus_per_task=1)
+    if args.slurm_partition is not None:
+        executor.update_parameters(slurm_partition=args.slurm_partition)
+    for module in {sys.modules[run_logged.__module__], sys.modules[__name__]} - {sys.modules["__main__"]}:
+        cloudpickle.register_pickle_by_value(module)  # the tasks need not import experiments/ (__main__ goes by value)
+    submitted = executor.map_array(run_job, jobs, [out] * len(jobs))
+    print(f"submitted {len(submitted)} array tasks as job {submitted[0].job_id.split('_')[0]}; logs in {out}/slurm/")
+    return submitted
+
+
+def plot_figures(args):
+    """Draw FIGURES_DIR/paper_FIG.png for every figure from the logs in OUT and print its two tables."""
+    runs, commits = load([args.out])
+    for figure in args.figures:
+        title, labels = FIGURES[figure]
+        fig_runs = {name: runs[name] for name in labels if name in runs}
+        missing = [name for name in labels if name not in runs]
+        if not fig_runs or next(iter(labels)) not in fig_runs:
+            raise SystemExit(f"paper.py: error: {figure}: no evaluation logs of {', '.join(missing)} under {args.out}/logs")
+        note = check_commits({name: commits[name] for name in fig_runs}, args.allow_mixed_commits)
+        path = os.path.join(args.figures_dir, f"paper_{figure}.png")
+        draw(fig_runs, path, title, labels=labels, reps=args.reps)
+        print(f"## {title}\n")
+        print("\n".join(final_table(fig_runs, args.last, args.reps)))
+        if len(fig_runs) > 1:
+            print("\n" + "\n".join(improvement_table(fig_runs, next(iter(labels)), args.last, args.reps)))
+        print(f"\nfinal = mean of each run's last {args.last} evaluations; {note}; figure: {path}")
+        if missing:
+            print(f"missing: {', '.join(missing)}")
+        print()
+
+
+def main(args):
+    check(args)
+    if args.plot:
+        return plot_figures(args)
+    jobs = make_jobs(args)
+    if args.dry_run:
+        print("\n".join(shlex.join(job.command) for job in jobs))
+        return 0
+    os.makedirs(os.path.join(args.out, "logs"), exist_ok=True)
+    if args.slurm:
+        submit_slurm(jobs, args.out, args)
+        return 0
+    return run_local(jobs, args.out, args.workers)
+
+
+if __name__ == "__main__":
+    sys.exit(main(tyro.cli(Args, description=__doc__.splitlines()[0])))
