@@ -263,12 +263,12 @@ class Progress:
     """The line "done D / running R / left L (failed F), ETA": redrawn in place on a terminal, printed anew on every
     change otherwise; reports of finished runs go above it."""
 
-    def __init__(self, total, workers, stream=sys.stdout):
-        self.total, self.workers, self.stream = total, workers, stream
+    def __init__(self, total, workers):
+        self.total, self.workers, self.stream = total, workers, sys.stdout
         self.counts = dict.fromkeys(("done", "failed", "skipped", "elsewhere", "running"), 0)
         self.walls = []
         self.lock = threading.Lock()
-        self.tty = stream.isatty()
+        self.tty = self.stream.isatty()
 
     def line(self):
         c = self.counts

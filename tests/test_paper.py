@@ -1,0 +1,263 @@
+"""experiments/paper.py and experiments/plot.py without training: the 60-run matrix, resuming, the per-job lock, the
+Slurm array (submitit's debug and local executors), rliable's statistics against hand computations, plotting
+synthetic logs, and the refusal to mix git commits."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import paper
+import pytest
+import tyro
+from plot import check_commits, final_scores, improvement_table, interval_estimates, iqm_and_mean, iqm_per_step
+from rliable import metrics
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+PAPER = os.path.join(ROOT, "experiments", "paper.py")
+PLOT = os.path.join(ROOT, "experiments", "plot.py")
+# a stand-in run: prints two evaluation lines, appends its pid to OUT/ran/NAME (cwd is OUT), and fails when told to
+STAND_IN = textwrap.dedent(
+    """
+    import os, sys, time
+    name, fail_flag, sleep = sys.argv[1], sys.argv[2], float(sys.argv[3])
+    os.makedirs("ran", exist_ok=True)
+    with open(os.path.join("ran", name), "a") as f:
+        f.write(f"{os.getpid()}\\n")
+    time.sleep(sleep)
+    print("global_step=300, SPS=10, eval_return=-1.00, eval_success_rate=0.00")
+    if os.path.exists(fail_flag):
+        sys.exit("stand-in: error: told to fail")
+    print("global_step=600, SPS=10, eval_return=1.00, eval_success_rate=0.50")
+    """
+)
+
+
+def stand_in_jobs(out, n, sleep=0.0):
+    """n paper.Job stand-ins named job0..; job K fails while OUT/fail_K exists."""
+    script = os.path.join(out, "stand_in.py")
+    with open(script, "w") as f:
+        f.write(STAND_IN)
+    return [paper.Job(f"job{k}", 1, (sys.executable, script, f"job{k}", f"fail_{k}", str(sleep)), ()) for k in range(n)]
+
+
+def times_run(out, name):
+    path = os.path.join(out, "ran", name)
+    return len(open(path).read().split()) if os.path.exists(path) else 0
+
+
+def paper_cli(*argv, cwd=ROOT):
+    return subprocess.run([sys.executable, PAPER, *argv], capture_output=True, text=True, timeout=120, cwd=cwd)
+
+
+def test_the_dry_run_lists_60_distinct_commands_of_the_12_configurations():
+    result = paper_cli("--dry-run")
+    assert result.returncode == 0, result.stderr
+    lines = result.stdout.splitlines()
+    assert len(lines) == 60 and len(set(lines)) == 60
+    names = [line.split("--exp-name ")[1].split()[0] for line in lines]
+    assert sorted(set(names)) == sorted(paper.CONFIGS) and len(paper.CONFIGS) == 12
+    assert all(names.count(name) == 5 for name in paper.CONFIGS)
+    expected = {  # the script and flags behind each curve of the paper
+        "maddpg_gr": ("maddpg.py", "--global-reward"),
+        "matd3_gr": ("matd3.py", "--global-reward"),
+        "mh_maddpg_no_selectivity": ("mh_maddpg.py", "--no-selectivity"),
+        "mh_maddpg_no_marl": ("mh_maddpg.py", "--no-marl"),
+        "seac_matd3": ("seac_matd3.py", "--env-kwargs"),
+    }
+    for line, name in zip(lines, names):
+        assert " --no-cuda " in line and " --seed " in line and "--track" not in line
+        if name in expected:
+            script, flag = expected[name]
+            assert f"/{script} " in line and f" {flag}" in line, line
+
+
+def test_subsets_budget_tracking_and_env_kwargs_reach_every_command():
+    args = tyro.cli(
+        paper.Args,
+        args=["--figures", "fig3", "--seeds", "7", "--total-timesteps", "600", "--track", "--env-kwargs", '{"n": 3}'],
+    )
+    jobs = paper.make_jobs(args)
+    assert [job.name for job in jobs] == ["mh_maddpg", "maddpg", "mh_maddpg_no_selectivity", "mh_maddpg_no_marl"]
+    for job in jobs:
+        command, env = " ".join(job.command), dict(job.env)
+        assert "--seed 7" in command and "--total-timesteps 600" in command and '--env-kwargs {"n": 3}' in command
+        assert "--track --wandb-project-name mh-marl-paper" in command
+        assert env["OMP_NUM_THREADS"] == "1" and env["WANDB_RUN_GROUP"] == job.name
+    assert dict(jobs[1].env)["WANDB_TAGS"] == "fig2,fig3"  # MADDPG is in both figures, run once
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--dry-run", "--figures", "fig5"], "paper.py: error: --figures: unknown figure fig5 (known: fig2, fig3, fig4)"),
+        (["--dry-run", "--env-kwargs", "{bad"], "paper.py: error: --env-kwargs is not valid JSON"),
+        (["--dry-run", "--workers", "0"], "paper.py: error: --workers must be positive, got 0"),
+        (["--plot", "--slurm"], "paper.py: error: --plot runs nothing: it goes without --dry-run and --slurm"),
+        (["--slurm"], "paper.py: error: --slurm: no sbatch on this machine's PATH"),
+    ],
+)
+def test_bad_arguments_exit_with_one_line(argv, message, tmp_path):
+    result = paper_cli(*argv, cwd=tmp_path)  # a bad check would run in tmp_path/results/paper, not in the repository
+    assert result.returncode != 0 and result.stderr.startswith(message) and result.stderr.count("\n") == 1, result.stderr
+
+
+def test_resume_skips_finished_runs_and_redoes_failed_and_interrupted_ones(tmp_path, capsys):
+    out = str(tmp_path)
+    os.makedirs(tmp_path / "logs")
+    jobs = stand_in_jobs(out, 3)
+    (tmp_path / "fail_1").touch()
+    assert paper.run_local(jobs, out, 2) == 1
+    printed = capsys.readouterr().out
+    assert "job1 seed 1: exit 1" in printed and "FAILED, its log ends: stand-in: error: told to fail" in printed
+    record = json.loads((tmp_path / "logs" / "job0__1.json").read_text())
+    assert record["exit_code"] == 0 and record["command"] == list(jobs[0].command) and record["wall_time_s"] >= 0
+    assert record["git_commit"] in (tmp_path / "logs" / "job0__1.log").read_text().splitlines()[1]
+    assert json.loads((tmp_path / "logs" / "job1__1.json").read_text())["exit_code"] == 1
+    # job 2 was interrupted: no record, and a lock left by a process that is gone
+    os.remove(tmp_path / "logs" / "job2__1.json")
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    (tmp_path / "logs" / "job2__1.lock").write_text(f"{paper.socket.gethostname()} {dead.pid}")
+    (tmp_path / "fail_1").unlink()
+    assert paper.run_local(jobs, out, 2) == 0
+    assert [times_run(out, f"job{k}") for k in range(3)] == [1, 2, 2]
+    assert "done 3 / running 0 / left 0 (1 skipped)" in capsys.readouterr().out
+    assert not list((tmp_path / "logs").glob("*.lock"))
+
+
+def test_a_live_lock_is_respected(tmp_path):
+    out = str(tmp_path)
+    os.makedirs(tmp_path / "logs")
+    (job,) = stand_in_jobs(out, 1)
+    (tmp_path / "logs" / "job0__1.lock").write_text(f"{paper.socket.gethostname()} {os.getpid()}")
+    assert paper.run_job(job, out) == paper.Outcome("elsewhere")
+    (tmp_path / "logs" / "job0__1.lock").write_text(f"another-host {os.getpid() + 10**7}")  # cannot be checked: live
+    assert paper.run_job(job, out) == paper.Outcome("elsewhere") and times_run(out, "job0") == 0
+
+
+def test_two_invocations_never_run_the_same_job_twice(tmp_path):
+    out = str(tmp_path)
+    os.makedirs(tmp_path / "logs")
+    code = (
+        f"import sys; sys.path[:0] = [{os.path.join(ROOT, 'experiments')!r}, {os.path.join(ROOT, 'tests')!r}]\n"
+        "import paper, test_paper\n"
+        f"sys.exit(paper.run_local(test_paper.stand_in_jobs({out!r}, 8, sleep=1.0), {out!r}, 3))"
+    )
+    invocations = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True) for _ in range(2)]
+    outputs = [p.communicate(timeout=120)[0] for p in invocations]
+    assert [p.returncode for p in invocations] == [0, 0], outputs
+    assert [times_run(out, f"job{k}") for k in range(8)] == [1] * 8
+    assert all(json.loads((tmp_path / "logs" / f"job{k}__1.json").read_text())["exit_code"] == 0 for k in range(8))
+
+
+def test_slurm_builds_a_60_task_array(tmp_path, monkeypatch):
+    ran = []
+    monkeypatch.setattr(paper, "run_job", lambda job, out: ran.append((job.name, job.seed)) or paper.Outcome("done", 0))
+    args = tyro.cli(paper.Args, args=[])
+    submitted = paper.submit_slurm(paper.make_jobs(args), str(tmp_path), args, cluster="debug")
+    assert len(submitted) == 60
+    assert all(job.result() == paper.Outcome("done", 0) for job in submitted)
+    assert sorted(ran) == sorted((name, seed) for name in paper.CONFIGS for seed in range(1, 6))
+
+
+def test_slurm_tasks_run_jobs_in_their_own_processes_and_skip_finished_ones(tmp_path):
+    out = str(tmp_path)
+    os.makedirs(tmp_path / "logs")
+    jobs = stand_in_jobs(out, 3)
+    paper.run_local(jobs[:1], out, 1)  # finished before: not submitted
+    args = tyro.cli(paper.Args, args=[])
+    submitted = paper.submit_slurm(jobs, out, args, cluster="local")
+    assert len(submitted) == 2
+    assert [job.result().exit_code for job in submitted] == [0, 0]
+    assert len({job.paths.folder for job in submitted}) == 2  # one log folder per task
+    assert [times_run(out, f"job{k}") for k in range(3)] == [1, 1, 1]
+
+
+def test_rliable_statistics_agree_with_a_hand_computation():
+    scores = np.array([[0.9], [0.1], [0.4], [0.2]])  # 4 seeds, 1 task
+    assert iqm_and_mean(scores) == pytest.approx([(0.2 + 0.4) / 2, 0.4])  # IQM of 4 = mean of the middle two
+    points, cis = interval_estimates({"a": scores}, iqm_and_mean, reps=500)
+    assert points["a"] == pytest.approx([0.3, 0.4])
+    assert np.all(cis["a"][0] <= points["a"]) and np.all(points["a"] <= cis["a"][1])
+    assert np.all(cis["a"] >= 0.1) and np.all(cis["a"] <= 0.9)  # a resample's IQM or mean lies within the seeds
+    constant = interval_estimates({"c": np.full((5, 1), 0.7)}, iqm_and_mean, reps=200)[1]["c"]
+    assert constant == pytest.approx(np.full((2, 2), 0.7))
+    x, y = np.array([[1.0], [2.0], [3.0], [4.0]]), np.array([[0.0], [2.0], [2.5], [5.0]])
+    # pairs with x > y: 1 > 0; 2 > 0; 3 > 0, 2, 2.5; 4 > 0, 2, 2.5; the tie 2 = 2 counts half: (1 + 1 + 3 + 3 + 0.5) / 16
+    assert metrics.probability_of_improvement(x, y) == pytest.approx(8.5 / 16)
+    curve = np.random.default_rng(0).random((5, 1, 7))  # (seeds, tasks, evaluations)
+    assert iqm_per_step(curve) == pytest.approx([metrics.aggregate_iqm(curve[..., t]) for t in range(7)])
+
+
+def write_log(folder, name, seed, commit, success, returns):
+    """A log as run.py writes it, with one evaluation line per value of success and returns."""
+    os.makedirs(os.path.join(folder, "logs"), exist_ok=True)
+    lines = [f"python {name}.py --seed {seed}", f"# git commit {commit}"]
+    lines += [
+        f"global_step={10000 * (k + 1)}, SPS=100, eval_return={r:.2f}, eval_success_rate={s:.2f}"
+        for k, (s, r) in enumerate(zip(success, returns))
+    ]
+    with open(os.path.join(folder, "logs", f"{name}__{seed}.log"), "w") as f:
+        f.write("\n".join(lines) + "\n")
+
+
+def synthetic_runs(folder, names, seeds=(1, 2, 3), commit="a" * 40):
+    rng = np.random.default_rng(0)
+    for k, name in enumerate(names):
+        for seed in seeds:
+            success = np.clip(np.linspace(0, 0.2 * (k + 1), 8) + 0.05 * rng.random(8), 0, 1)
+            write_log(folder, name, seed, commit, success, -10 + 20 * success)
+
+
+def test_paper_plot_draws_each_figure_from_synthetic_logs(tmp_path):
+    synthetic_runs(tmp_path, paper.FIGURES["fig3"][1])
+    figures = tmp_path / "figures"
+    result = paper_cli("--plot", "--figures", "fig3", "--out", str(tmp_path), "--figures-dir", str(figures), "--reps", "100")
+    assert result.returncode == 0, result.stderr
+    assert (figures / "paper_fig3.png").stat().st_size > 10_000
+    assert "| mh_maddpg_no_marl | 3 |" in result.stdout and "| P(mh_maddpg > baseline) |" in result.stdout
+    assert "git commit aaaaaaaaaaaa (12 runs)" in result.stdout
+    partial = paper_cli("--plot", "--figures", "fig2", "--out", str(tmp_path), "--figures-dir", str(figures), "--reps", "50")
+    assert partial.returncode == 0 and "missing: maddpg_gr, de_maddpg, seac_maddpg" in partial.stdout, partial.stderr
+    missing = paper_cli("--plot", "--figures", "fig4", "--out", str(tmp_path), "--figures-dir", str(figures))
+    assert missing.returncode != 0 and missing.stderr.startswith("paper.py: error: fig4: no evaluation logs of mh_matd3, ")
+
+
+def test_plot_cli_keeps_its_flags_and_adds_the_improvement_table(tmp_path):
+    synthetic_runs(tmp_path / "a", ["maddpg", "mh_maddpg"])
+    synthetic_runs(tmp_path / "b", ["matd3"])
+    png = tmp_path / "out" / "c.png"
+    argv = [PLOT, str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(png), "--title", "t", "--last", "3"]
+    argv += ["--reference", "pf=0.788", "--names", "maddpg", "mh_maddpg", "--improvement-of", "mh_maddpg", "--reps", "100"]
+    result = subprocess.run([sys.executable, *argv], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    table = result.stdout.splitlines()
+    assert (
+        table[2].startswith("| maddpg | 3 | ") and table[3].startswith("| mh_maddpg | 3 | ") and "matd3" not in result.stdout
+    )
+    assert "| maddpg | 1.00 [1.00, 1.00] | 1.00 [1.00, 1.00] |" in table  # every mh_maddpg seed ends above every maddpg seed
+    assert png.stat().st_size > 10_000
+
+
+def test_final_scores_average_the_last_evaluations_and_a_bad_name_is_refused():
+    seeds = {1: np.array([[1.0, 0.0, 0.0], [2.0, 4.0, 1.0], [3.0, 6.0, 0.5]]), 2: np.array([[1.0, 1.0, 0.0], [2.0, 2.0, 0.0]])}
+    assert final_scores(seeds, 2).tolist() == [[1.5, 2.0, 0.5], [1.5, 1.5, 0.0]]  # cut to the shortest run first
+    with pytest.raises(SystemExit, match="--improvement-of nope: no such run name"):
+        improvement_table({"maddpg": {1: np.zeros((2, 3))}}, "nope", 1, 10)
+
+
+def test_mixing_commits_is_refused_unless_allowed(tmp_path):
+    synthetic_runs(tmp_path, ["maddpg"], commit="a" * 40)
+    synthetic_runs(tmp_path, ["mh_maddpg"], commit="b" * 40)
+    argv = [sys.executable, PLOT, str(tmp_path), "--out", str(tmp_path / "c.png"), "--reps", "50"]
+    refused = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    assert refused.returncode != 0 and refused.stderr.count("\n") == 1
+    assert refused.stderr.startswith("plot.py: error: the logs record 2 git commits: aaaaaaaaaaaa (3 runs), bbbbbbbbbbbb (3")
+    allowed = subprocess.run([*argv, "--allow-mixed-commits"], capture_output=True, text=True, timeout=120)
+    assert allowed.returncode == 0, allowed.stderr
+    # "+dirty" counts as its base commit, and the note says how many runs were dirty
+    note = check_commits({"m": {1: "c" * 40, 2: "c" * 40 + "+dirty"}}, allow_mixed=False)
+    assert note == "git commit cccccccccccc (2 runs), 1 of them with uncommitted changes (+dirty)"
