@@ -260,8 +260,8 @@ def run_job(job, out):
 
 
 class Progress:
-    """The line "done D / running R / left L (failed F), ETA": redrawn in place on a terminal, printed anew on every
-    change otherwise; reports of finished runs go above it."""
+    """The line "done D / running R / left L (failed F, ...), ETA": redrawn in place on a terminal; elsewhere printed
+    under the report of each run that ends. Reports of finished runs go above it."""
 
     def __init__(self, total, workers):
         self.total, self.workers, self.stream = total, workers, sys.stdout
@@ -276,19 +276,16 @@ class Progress:
         eta = "?"
         if self.walls:
             seconds = sum(self.walls) / len(self.walls) * math.ceil((left + c["running"]) / self.workers)
-            eta = f"{int(seconds // 3600)}h{int(seconds % 3600 // 60):02d}m"
+            eta = f"{int(seconds // 3600)}h{int(seconds % 3600 // 60):02d}m" if seconds >= 60 else f"{seconds:.0f}s"
         extra = ", ".join(f"{c[k]} {k}" for k in ("failed", "skipped", "elsewhere") if c[k])
-        return (
-            f"done {c['done'] + c['skipped']} / running {c['running']} / left {left}"
-            + (f" ({extra})" if extra else "")
-            + f", ETA {eta}"
-        )
+        extra = f" ({extra})" if extra else ""
+        return f"done {c['done'] + c['skipped']} / running {c['running']} / left {left}{extra}, ETA {eta}"
 
-    def show(self, message=None):
+    def show(self, message=None, final=False):
         with self.lock:
             if self.tty:
-                self.stream.write("\r\033[K" + (message + "\n" if message else "") + self.line())
-            else:
+                self.stream.write("\r\033[K" + (message + "\n" if message else "") + self.line() + ("\n" if final else ""))
+            elif message or final:
                 self.stream.write((message + "\n" if message else "") + self.line() + "\n")
             self.stream.flush()
 
@@ -328,8 +325,7 @@ def run_local(jobs, out, workers):
             _, pending = wait(pending, timeout=30, return_when=FIRST_COMPLETED)
             if progress.tty:
                 progress.show()  # the ETA moves on even when nothing finishes
-    if progress.tty:
-        progress.stream.write("\n")
+    progress.show(final=True)
     if progress.counts["elsewhere"]:
         print(f"{progress.counts['elsewhere']} runs were held by another invocation on {out}; rerun when it is done")
     return 1 if progress.counts["failed"] else 0
