@@ -483,7 +483,7 @@ def load_checkpoint(path, networks, args, envs, device):
         fail(f"saved by {saved.get('algorithm')}, not by {wanted['algorithm']}")
     if saved != wanted:
         describe = "{env_id} with {n_agents} agents (obs_dim {obs_dim}, act_dim {act_dim})".format
-        fail(f"saved for {describe(**saved)}, but this run has {describe(**wanted)}")
+        fail(f"saved for {describe(**(dict.fromkeys(wanted, '?') | saved))}, but this run has {describe(**wanted)}")
     try:
         for name, network in networks.items():
             network.load_state_dict(checkpoint[name])
