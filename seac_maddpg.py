@@ -407,7 +407,8 @@ def update(
     n_agents = data.rewards.shape[0]
     rewards = data.rewards.sum(0, keepdim=True).expand(n_agents, -1) if args.global_reward else data.rewards
     logs = {}
-    shared = shared_experience(data, swaps)  # every other agent k's transition in agent i's slot, sliced minibatch
+    # every other agent k's transition in agent i's slot, on a slice of the minibatch (none at lambda 0)
+    shared = shared_experience(data, swaps) if args.seac_lambda > 0 else None
 
     if update_actor:
         # actors (eq. 3): each agent's own action from its actor, the others' from the buffer
