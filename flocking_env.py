@@ -604,7 +604,8 @@ def split_observation(obs, n_agents, sensing=False):
 
 def greedy_policy(obs, n_agents, config=None, rng=None):
     """Full thrust straight at the target centre, ignoring everyone else. obs (..., obs_dim) -> actions (..., 2)."""
-    target = split_observation(obs, n_agents)["target"]
+    sensing = config is not None and config.sensing_radius is not None
+    target = split_observation(obs, n_agents, sensing)["target"]
     return target / np.maximum(np.linalg.norm(target, axis=-1, keepdims=True), 1e-8)
 
 

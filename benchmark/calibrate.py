@@ -20,12 +20,21 @@ import flocking_env  # noqa: E402
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=1000)
-    parser.add_argument("--n-agents", type=int, default=4)
+    parser.add_argument("--n-agents", type=int, default=None, help="default 4, or the n_agents of --env-kwargs")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--env-kwargs", default="{}", help="JSON dict of environment constants to override")
     args = parser.parse_args()
-    env_kwargs = json.loads(args.env_kwargs)
-    print(f"n_agents = {args.n_agents}, {args.episodes} episodes per policy, seed {args.seed}, env_kwargs {env_kwargs}\n")
+    try:
+        env_kwargs = json.loads(args.env_kwargs)
+    except json.JSONDecodeError as err:
+        parser.error(f"--env-kwargs is not valid JSON ({err.msg}): {args.env_kwargs}")
+    if not isinstance(env_kwargs, dict):
+        parser.error(f"--env-kwargs must be a JSON dict, got {args.env_kwargs}")
+    if args.n_agents is not None and env_kwargs.get("n_agents", args.n_agents) != args.n_agents:
+        parser.error(f"--n-agents {args.n_agents} contradicts the n_agents of --env-kwargs {args.env_kwargs}")
+    env_kwargs.setdefault("n_agents", 4 if args.n_agents is None else args.n_agents)
+    n_agents, episodes = env_kwargs["n_agents"], args.episodes
+    print(f"n_agents = {n_agents}, {episodes} episodes per policy, seed {args.seed}, env_kwargs {env_kwargs}\n")
     print(
         "| policy | success rate | mean return (per agent) | collisions / episode | episodes with a collision "
         "| episodes with a flock break | timeouts without collision or break | mean length |"
@@ -34,7 +43,7 @@ def main():
     for name in ("random", "greedy", "potential_field"):
         policy = flocking_env.POLICIES[name]
         name = name.replace("_", " ")
-        s = flocking_env.evaluate_policy(policy, args.episodes, args.seed, n_agents=args.n_agents, **env_kwargs)
+        s = flocking_env.evaluate_policy(policy, args.episodes, args.seed, **env_kwargs)
         ci = 1.96 * np.sqrt(s["success"].mean() * (1 - s["success"].mean()) / len(s["success"]))
         print(
             f"| {name} | {100 * s['success'].mean():.1f}% +- {100 * ci:.1f} | {s['return'].mean():.2f} "

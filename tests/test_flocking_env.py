@@ -2,6 +2,9 @@
 against the ParallelEnv, the vectorized entry point, bad inputs and the calibration ordering."""
 
 import json
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -393,3 +396,22 @@ def test_calibration_ordering():
     assert random["success"].mean() == 0.0
     assert 0.4 < apf["success"].mean() < 0.97 and apf["return"].mean() > random["return"].mean() + 3
     assert greedy["success"].mean() < apf["success"].mean() and (greedy["collisions"] > 0).mean() > 0.5
+
+
+@pytest.mark.parametrize("policy", sorted(flocking_env.POLICIES))
+def test_hand_made_policies_read_sensing_observations(policy):
+    """With limited sensing each other agent has a seen flag; every hand-made policy must read that layout (greedy did
+    not: it split the observation as if without sensing and failed on the reshape)."""
+    stats = flocking_env.evaluate_policy(flocking_env.POLICIES[policy], 20, n_agents=6, sensing_radius=0.6)
+    assert stats["length"].min() >= 1 and np.isfinite(stats["return"]).all()
+
+
+def test_calibrate_script_takes_n_agents_from_env_kwargs():
+    script = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmark", "calibrate.py")
+    run = lambda *a: subprocess.run([sys.executable, script, "--episodes", "5", *a], capture_output=True, text=True)  # noqa: E731
+    ok = run("--env-kwargs", '{"n_agents": 6, "sensing_radius": 0.6}')
+    assert ok.returncode == 0 and ok.stdout.startswith("n_agents = 6") and "potential field" in ok.stdout
+    clash = run("--n-agents", "5", "--env-kwargs", '{"n_agents": 6}')
+    assert clash.returncode == 2 and "contradicts" in clash.stderr.strip().splitlines()[-1]
+    bad = run("--env-kwargs", "{oops")
+    assert bad.returncode == 2 and "not valid JSON" in bad.stderr.strip().splitlines()[-1]
