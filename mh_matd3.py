@@ -10,9 +10,11 @@ selectively imitates what the others expect of it:
 The other agents' actions inside Q_i come from the buffer; the gate and mu_j(o, i) carry no gradient. mu_i reads the
 joint observation, has tanh outputs in the other agents' Boxes, no target network, and uses the actor learning rate.
 Ablations (the paper's Fig. 3): `--beta 0` is "no help" (= maddpg.py), `--no-selectivity` (every gate 1),
-`--no-marl` (drop L_actor_i from eq. 6). Update order per step (Algorithm 1): expected actions of the others, actors
-(eq. 6), critics, expected-action policies (eq. 4, with the updated actor and critic), soft target updates. All agents
-update at once, so every agent's help loss uses the others' mu_j from before this step's eq. 4 update.
+`--no-marl` (drop L_actor_i from eq. 6). Ours, not the paper's, off by default: `--alpha-from-grad`
+(alpha_i = beta * mean_batch ||dQ_i/da_i|| at pi_i, the help force measured against the policy gradient).
+Update order per step (Algorithm 1): expected actions of the others, actors (eq. 6), critics, expected-action
+policies (eq. 4, with the updated actor and critic), soft target updates. All agents update at once, so every agent's
+help loss uses the others' mu_j from before this step's eq. 4 update.
 On MATD3 the gate, alpha_i and eq. 4 use Q^1, and mu_i moves on the actors' (delayed) schedule.
 
 MATD3 (Ackermann et al. 2019): maddpg.py with TD3's three changes; `diff maddpg.py matd3.py` is exactly them.
@@ -130,6 +132,8 @@ class Args:
     """eta of eq. 5: an expected action is imitated when Q_i(expected) + eta > Q_i(own)"""
     beta: float = 2.0
     """beta of eq. 7: alpha_i = beta * mean |Q_i|; 0 gives no help (MADDPG)"""
+    alpha_from_grad: bool = False
+    """ours, not the paper's (docs/mh_maddpg.md): alpha_i = beta * mean_batch ||dQ_i/da_i|| at pi_i instead of eq. 7"""
     no_selectivity: bool = False
     """ablation: every gate is 1 (full adoption of the expected actions)"""
     no_marl: bool = False
@@ -412,7 +416,11 @@ def update(
         mh_help_loss, gate, distance = help_loss(
             pi, expected_for_me, q_own.detach(), q_expected, args.eta, not args.no_selectivity
         )
-        alpha = args.beta * q_own.detach().abs().mean(1)  # (n_agents,)
+        if args.alpha_from_grad:  # ours: the help force scaled by the policy gradient's norm (docs/mh_maddpg.md)
+            q_grad = torch.autograd.grad(q_own.sum(), pi, retain_graph=True)[0]  # dQ_i/da_i per sample: (n, batch, act)
+            alpha = args.beta * torch.linalg.vector_norm(q_grad, dim=-1).mean(1)  # (n_agents,)
+        else:
+            alpha = args.beta * q_own.detach().abs().mean(1)  # (n_agents,)
         mh_actor_loss = alpha * mh_help_loss + (0 if args.no_marl else actor_loss)
         check_finite("mh/actor_loss", mh_actor_loss)
         if diagnose:  # what moves pi_i: both terms' gradients with respect to its output, and why (docs/mh_maddpg.md)

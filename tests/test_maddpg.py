@@ -21,7 +21,7 @@ def networks(envs, seed=0):
 def base_args(**overrides):
     """Every script's update() arguments (the variants' extra knobs at their defaults)."""
     args = dict(gamma=0.9, tau=0.01, global_reward=False, policy_noise=0.2, noise_clip=0.5)
-    args |= dict(eta=0.05, beta=2.0, no_selectivity=False, no_marl=False)
+    args |= dict(eta=0.05, beta=2.0, no_selectivity=False, no_marl=False, alpha_from_grad=False)
     args |= dict(seac_lambda=1.0)
     return SimpleNamespace(**{**args, **overrides})
 

@@ -14,7 +14,7 @@ import mh_matd3
 
 def td3_args(**overrides):
     args = dict(gamma=0.9, tau=0.01, global_reward=False, policy_noise=0.2, noise_clip=0.5)
-    args |= dict(eta=0.05, beta=2.0, no_selectivity=False, no_marl=False)
+    args |= dict(eta=0.05, beta=2.0, no_selectivity=False, no_marl=False, alpha_from_grad=False)
     return SimpleNamespace(**{**args, **overrides})
 
 
@@ -129,3 +129,25 @@ def test_mh_matd3_gate_and_alpha_use_q1():
     logs = mh_update(data, s, td3_args(beta=1.5), update_actor=True)
     torch.testing.assert_close(logs["mh/alpha"], 1.5 * q1.abs().mean(1))
     torch.testing.assert_close(logs["mh/gate_open_fraction"], gate1)
+
+
+def test_mh_matd3_alpha_from_grad_uses_q1():
+    """--alpha-from-grad (ours): alpha_i = beta * mean_b ||dQ^1_i/da_i|| at pi_i, with a Q^2 made to disagree."""
+    envs = fake_envs()
+    data = batch(b=32)
+    s = mh_setup(envs)
+    actor, qf1, qf2 = s[:3]
+    with torch.no_grad():
+        for p in qf2.parameters():
+            p.add_(torch.randn_like(p))
+
+    def alpha_of(qf):
+        pi = actor(data.observations).detach().requires_grad_(True)
+        q_own = qf(mh_matd3.joint(data.observations), mh_matd3.joint_with_own(data.actions, pi))
+        (grad,) = torch.autograd.grad(q_own.sum(), pi)  # sample b of agent i only reaches Q_i(b)
+        return 1.5 * grad.norm(dim=-1).mean(1)
+
+    alpha1, alpha2 = alpha_of(qf1), alpha_of(qf2)
+    assert not torch.allclose(alpha1, alpha2)
+    logs = mh_update(data, s, td3_args(beta=1.5, alpha_from_grad=True), update_actor=True)
+    torch.testing.assert_close(logs["mh/alpha"], alpha1)

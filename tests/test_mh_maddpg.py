@@ -13,7 +13,16 @@ import mh_maddpg
 
 
 def mh_args(**overrides):
-    args = dict(gamma=0.9, tau=0.01, global_reward=False, eta=0.05, beta=2.0, no_selectivity=False, no_marl=False)
+    args = dict(
+        gamma=0.9,
+        tau=0.01,
+        global_reward=False,
+        eta=0.05,
+        beta=2.0,
+        no_selectivity=False,
+        no_marl=False,
+        alpha_from_grad=False,
+    )
     return SimpleNamespace(**{**args, **overrides})
 
 
@@ -228,3 +237,29 @@ def test_diagnostics_measure_both_gradients_the_gap_and_saturation_without_chang
     for name, net in learner.networks().items():
         for p, q in zip(net.parameters(), twin.networks()[name].parameters()):
             assert torch.equal(p, q), name
+
+
+def test_alpha_from_grad_is_beta_times_batch_mean_norm_of_dq_da():
+    """--alpha-from-grad (ours): alpha_i = beta * mean_b ||dQ_i/da_i|| at pi_i, computed here agent by agent, sample by
+    sample; and then the help gradient's norm is at most beta times the policy gradient's (Cauchy-Schwarz)."""
+    envs = fake_envs()
+    data = batch(b=16)
+    setup = mh_setup(envs)
+    actor, qf1 = setup[0], setup[1]
+    expected = torch.zeros(3)
+    with torch.no_grad():
+        pi = actor(data.observations)
+    for i in range(3):
+        norms = []
+        for b in range(16):
+            a_i = pi[i, b].clone().requires_grad_(True)
+            actions = data.actions[:, b : b + 1].clone()
+            actions = torch.cat([actions[:i], a_i.view(1, 1, -1), actions[i + 1 :]])
+            q = qf1(mh_maddpg.joint(data.observations[:, b : b + 1]), mh_maddpg.joint(actions))[i, 0]
+            norms.append(torch.linalg.vector_norm(torch.autograd.grad(q, a_i)[0]))
+        expected[i] = 0.7 * torch.stack(norms).mean()
+    logs = mh_maddpg.update(data, *setup[:5], *setup[5], mh_args(beta=0.7, alpha_from_grad=True), True, diagnose=True)
+    torch.testing.assert_close(logs["mh/alpha"], expected)
+    torch.testing.assert_close(logs["mh/actor_loss"], logs["losses/actor_loss"] + logs["mh/alpha"] * logs["mh/help_loss"])
+    assert (logs["mh/help_to_actor_grad_ratio"] <= 0.7 + 1e-5).all()
+    assert not torch.allclose(expected, 0.7 * logs["losses/actor_loss"].abs())  # not eq. 7's |Q|
