@@ -3,12 +3,22 @@
     python experiments/tb_summary.py "results/mh_maddpg/runs/*" --tags mh/alpha mh/gate_open_fraction mh/help_loss
 
 For each run folder matching the glob, prints each tag at --points evenly spaced logged steps (value at that step).
+With --window START END, prints instead, per tag, the median of every value logged at START <= step <= END, pooled
+over all matching runs (the measurement the mutual-help study's rules use, docs/mh_maddpg.md), with its count.
 """
 
 import argparse
 import glob
+import sys
 
+import numpy as np
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+
+def load(run):
+    events = EventAccumulator(run, size_guidance={"scalars": 0})
+    events.Reload()
+    return events
 
 
 def main():
@@ -16,10 +26,28 @@ def main():
     parser.add_argument("runs", help="glob of run folders (quote it)")
     parser.add_argument("--tags", nargs="+", default=["mh/alpha", "mh/gate_open_fraction", "mh/help_loss"])
     parser.add_argument("--points", type=int, default=6)
+    parser.add_argument("--window", nargs=2, type=int, metavar=("START", "END"), help="pooled median over these steps")
     args = parser.parse_args()
-    for run in sorted(glob.glob(args.runs)):
-        events = EventAccumulator(run, size_guidance={"scalars": 0})
-        events.Reload()
+    runs = sorted(glob.glob(args.runs))
+    if not runs:
+        parser.error(f"no run folder matches {args.runs}")
+    if args.window is not None:
+        start, end = args.window
+        print(f"{len(runs)} runs: " + ", ".join(runs))
+        for tag in args.tags:
+            values = [
+                s.value
+                for events in map(load, runs)
+                if tag in events.Tags()["scalars"]
+                for s in events.Scalars(tag)
+                if start <= s.step <= end
+            ]
+            if not values:
+                sys.exit(f"tb_summary.py: error: no {tag} logged at steps {start}..{end} in those runs")
+            print(f"  {tag:26s} median {np.median(values):.4g} over {len(values)} values at steps {start}..{end}")
+        return
+    for run in runs:
+        events = load(run)
         print(run)
         for tag in args.tags:
             if tag not in events.Tags()["scalars"]:

@@ -261,3 +261,23 @@ def test_mixing_commits_is_refused_unless_allowed(tmp_path):
     # "+dirty" counts as its base commit, and the note says how many runs were dirty
     note = check_commits({"m": {1: "c" * 40, 2: "c" * 40 + "+dirty"}}, allow_mixed=False)
     assert note == "git commit cccccccccccc (2 runs), 1 of them with uncommitted changes (+dirty)"
+
+
+def test_tb_summary_window_is_the_median_pooled_over_runs(tmp_path):
+    """The study's rules read one number off the logs: the median of a tag over a window of steps, pooled over runs."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    values = {"run_a": [9.0, 1.0, 2.0, 3.0], "run_b": [9.0, 4.0, 5.0, 9.0]}  # steps 0, 100, 200, 300
+    for name, series in values.items():
+        with SummaryWriter(tmp_path / name) as writer:
+            for k, v in enumerate(series):
+                writer.add_scalar("mh/median_gap", v, 100 * k)
+    script = os.path.join(ROOT, "experiments", "tb_summary.py")
+    run = lambda *a: subprocess.run([sys.executable, script, *a], capture_output=True, text=True, timeout=60)  # noqa: E731
+    result = run(str(tmp_path / "run_*"), "--tags", "mh/median_gap", "--window", "100", "200")
+    assert result.returncode == 0 and "median 3 over 4 values at steps 100..200" in result.stdout  # of 1, 2, 4, 5
+    missing = run(str(tmp_path / "run_*"), "--tags", "mh/alpha", "--window", "100", "200")
+    assert (
+        missing.returncode == 1
+        and missing.stderr.strip() == "tb_summary.py: error: no mh/alpha logged at steps 100..200 in those runs"
+    )
