@@ -128,8 +128,9 @@ class Args:
     """environment transitions between evaluations"""
     eval_episodes: int = 32
     """number of evaluation episodes (run in parallel, without exploration noise)"""
-    eta: float = 0.05
-    """eta of eq. 5: an expected action is imitated when Q_i(expected) + eta > Q_i(own)"""
+    eta: float = 0.0007
+    """eta of eq. 5: an expected action is imitated when Q_i(expected) + eta > Q_i(own); 0.0007 is calibrated to our Q
+    scale (a tenth of the median gap in passive runs, docs/mh_maddpg.md), the paper's literal value is 0.05"""
     beta: float = 2.0
     """beta of eq. 7: alpha_i = beta * mean |Q_i|; 0 gives no help (MADDPG)"""
     alpha_from_grad: bool = False
