@@ -10,7 +10,8 @@ the mean and the IQM with 95% CIs; with --improvement-of NAME, a second table of
 performance beats each other run's. Statistics by rliable (Agarwal et al. 2021): stratified bootstrap percentile CIs
 over seeds, seeded, so a table is the same on every call.
 
-Figures never mix commits silently: the logs must all record the same git commit (their second line), or plot.py
+Figures never mix code silently: the logs must all record the same git commit (their second line), or commits whose
+code is the same (they differ only in docs/, results/ and *.md: a study commits its logs as it goes), or plot.py
 stops with one line unless --allow-mixed-commits. A "+dirty" commit counts as its base commit (the uncommitted changes
 are not recorded, so two dirty runs could not be told apart either); the note under the table says how many runs
 were dirty. Logs that record no commit (written before run.py recorded it) count as one commit, "unrecorded".
@@ -20,6 +21,7 @@ import argparse
 import glob
 import os
 import re
+import subprocess
 import warnings
 from collections import Counter, defaultdict
 
@@ -51,14 +53,37 @@ def load(folders):
     return runs, commits
 
 
+NOT_CODE = ("docs", "results", "*.md")  # what a commit may change between runs of the same code
+
+
+def same_code(commits, root=None):
+    """True when git knows every commit and their tracked files differ only in NOT_CODE."""
+    root = root or os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    first, *others = commits
+    exclude = [f":(exclude){path}" for path in NOT_CODE]
+    for commit in others:
+        try:
+            diff = subprocess.run(
+                ["git", "diff", "--quiet", first, commit, "--", ".", *exclude], cwd=root, capture_output=True
+            )
+        except OSError:
+            return False
+        if diff.returncode != 0:  # 1: the code differs; 128: a commit git does not know ("unrecorded", another clone)
+            return False
+    return True
+
+
 def check_commits(commits, allow_mixed):
-    """The one-line note on the commits behind the runs; exits with one line when they differ, unless allow_mixed."""
+    """The one-line note on the commits behind the runs; exits with one line when their code differs, unless
+    allow_mixed."""
     every = [commit for seeds in commits.values() for commit in seeds.values()]
     bases = Counter(commit.removesuffix("+dirty") for commit in every)
     listing = ", ".join(f"{base[:12]} ({count} runs)" for base, count in bases.most_common())
-    if len(bases) > 1 and not allow_mixed:
+    if len(bases) > 1 and not allow_mixed and not same_code(list(bases)):
         error = f"the logs record {len(bases)} git commits: {listing}; rerun at one commit or pass --allow-mixed-commits"
         raise SystemExit(f"plot.py: error: {error}")
+    if len(bases) > 1:
+        listing += " (the same code)" if same_code(list(bases)) else " (different code, allowed by --allow-mixed-commits)"
     dirty = sum(commit.endswith("+dirty") for commit in every)
     return f"git commit {listing}" + (f", {dirty} of them with uncommitted changes (+dirty)" if dirty else "")
 

@@ -281,3 +281,28 @@ def test_tb_summary_window_is_the_median_pooled_over_runs(tmp_path):
         missing.returncode == 1
         and missing.stderr.strip() == "tb_summary.py: error: no mh/alpha logged at steps 100..200 in those runs"
     )
+
+
+def test_commits_that_differ_only_in_docs_and_results_are_the_same_code(tmp_path):
+    """A study commits its logs as it goes, so its runs record several commits of one code; a code change still counts."""
+    from plot import same_code
+
+    git = lambda *a: subprocess.run(["git", *a], cwd=tmp_path, capture_output=True, text=True, check=True).stdout.strip()  # noqa: E731
+    git("init", "-q")
+    git("config", "user.email", "t@t")
+    git("config", "user.name", "t")
+    commits = []
+    for path, text in [
+        ("maddpg.py", "x = 1\n"),
+        ("results/a/logs/m__1.log", "log\n"),
+        ("docs/x.md", "doc\n"),
+        ("maddpg.py", "x = 2\n"),
+    ]:
+        os.makedirs(os.path.dirname(tmp_path / path), exist_ok=True)
+        (tmp_path / path).write_text(text)
+        git("add", "-A")
+        git("commit", "-qm", path)
+        commits.append(git("rev-parse", "HEAD"))
+    assert same_code(commits[:3], root=tmp_path)
+    assert not same_code(commits, root=tmp_path)
+    assert not same_code([commits[0], "unrecorded"], root=tmp_path)
