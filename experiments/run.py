@@ -7,7 +7,8 @@ its console output in `OUT/logs/SCRIPT-NAME__S.log`, whose first lines are the c
 ("+dirty" when the work tree had uncommitted changes). A script may carry its own flags after a colon, quoted:
 "mh_maddpg.py:--no-selectivity --exp-name mh_maddpg_no_selectivity". With --workers 2 each run gets one thread.
 A run that exits non-zero is reported with the last line of its log; the other runs go on, and the runner's own exit
-code is the largest of theirs.
+code is the largest of theirs. Runs start seed by seed (every script's seed 1 first); with --by-script, script by
+script (every seed of the first script first: what a study needs when a later setting is computed from an earlier one).
 Then `python experiments/plot.py OUT` draws the curves and prints the final-performance table.
 """
 
@@ -70,6 +71,13 @@ def launch(script_spec, seed, out, extra, threads):
     return code
 
 
+def job_list(scripts, seeds, by_script=False):
+    """The (script, seed) pairs in the order they start."""
+    if by_script:
+        return [(s, seed) for s in scripts for seed in seeds]
+    return [(s, seed) for seed in seeds for s in scripts]
+
+
 def main():
     argv = sys.argv[1:]
     extra = argv[argv.index("--") + 1 :] if "--" in argv else []
@@ -80,10 +88,11 @@ def main():
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", default="results")
     parser.add_argument("--threads", type=int, default=None, help="torch threads per run (default: cores / workers)")
+    parser.add_argument("--by-script", action="store_true", help="start every seed of a script before the next script")
     args = parser.parse_args(argv)
     os.makedirs(os.path.join(args.out, "logs"), exist_ok=True)
     threads = args.threads or max(1, (os.cpu_count() or 1) // args.workers)
-    jobs = [(s, seed) for seed in args.seeds for s in args.scripts]
+    jobs = job_list(args.scripts, args.seeds, args.by_script)
     with ThreadPoolExecutor(args.workers) as pool:
         codes = list(pool.map(lambda job: launch(job[0], job[1], args.out, extra, threads), jobs))
     sys.exit(max(codes))
