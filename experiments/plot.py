@@ -11,7 +11,8 @@ performance beats each other run's. Statistics by rliable (Agarwal et al. 2021):
 over seeds, seeded, so a table is the same on every call.
 
 Figures never mix code silently: the logs must all record the same git commit (their second line), or commits whose
-code is the same (they differ only in docs/, results/ and *.md: a study commits its logs as it goes), or plot.py
+run code is the same (the top-level scripts, flocking_env.py and requirements.txt: a study commits its logs and docs
+as it goes), or plot.py
 stops with one line unless --allow-mixed-commits. A "+dirty" commit counts as its base commit (the uncommitted changes
 are not recorded, so two dirty runs could not be told apart either); the note under the table says how many runs
 were dirty. Logs that record no commit (written before run.py recorded it) count as one commit, "unrecorded".
@@ -53,19 +54,17 @@ def load(folders):
     return runs, commits
 
 
-NOT_CODE = ("docs", "results", "*.md")  # what a commit may change between runs of the same code
+RUN_CODE = (":(glob)*.py", "requirements.txt")  # what a run executes: the top-level scripts, the env, the pins
 
 
 def same_code(commits, root=None):
-    """True when git knows every commit and their tracked files differ only in NOT_CODE."""
+    """True when git knows every commit and they hold the same RUN_CODE (they may differ in docs, results, tests,
+    experiments/ and benchmark/, which do not change what a run computes)."""
     root = root or os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     first, *others = commits
-    exclude = [f":(exclude){path}" for path in NOT_CODE]
     for commit in others:
         try:
-            diff = subprocess.run(
-                ["git", "diff", "--quiet", first, commit, "--", ".", *exclude], cwd=root, capture_output=True
-            )
+            diff = subprocess.run(["git", "diff", "--quiet", first, commit, "--", *RUN_CODE], cwd=root, capture_output=True)
         except OSError:
             return False
         if diff.returncode != 0:  # 1: the code differs; 128: a commit git does not know ("unrecorded", another clone)

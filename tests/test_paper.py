@@ -283,8 +283,9 @@ def test_tb_summary_window_is_the_median_pooled_over_runs(tmp_path):
     )
 
 
-def test_commits_that_differ_only_in_docs_and_results_are_the_same_code(tmp_path):
-    """A study commits its logs as it goes, so its runs record several commits of one code; a code change still counts."""
+def test_commits_that_differ_only_outside_the_run_code_are_the_same_code(tmp_path):
+    """A study commits its logs as it goes, so its runs record several commits of one run code; a change to a top-level
+    script or the env still counts."""
     from plot import same_code
 
     git = lambda *a: subprocess.run(["git", *a], cwd=tmp_path, capture_output=True, text=True, check=True).stdout.strip()  # noqa: E731
@@ -292,17 +293,14 @@ def test_commits_that_differ_only_in_docs_and_results_are_the_same_code(tmp_path
     git("config", "user.email", "t@t")
     git("config", "user.name", "t")
     commits = []
-    for path, text in [
-        ("maddpg.py", "x = 1\n"),
-        ("results/a/logs/m__1.log", "log\n"),
-        ("docs/x.md", "doc\n"),
-        ("maddpg.py", "x = 2\n"),
-    ]:
+    steps = [("maddpg.py", "x = 1\n"), ("results/a/logs/m__1.log", "log\n"), ("docs/x.md", "doc\n"), ("tests/t.py", "t\n")]
+    steps += [("experiments/run.py", "r\n"), ("flocking_env.py", "e\n")]
+    for path, text in steps:
         os.makedirs(os.path.dirname(tmp_path / path), exist_ok=True)
         (tmp_path / path).write_text(text)
         git("add", "-A")
         git("commit", "-qm", path)
         commits.append(git("rev-parse", "HEAD"))
-    assert same_code(commits[:3], root=tmp_path)
-    assert not same_code(commits, root=tmp_path)
+    assert same_code(commits[:5], root=tmp_path)
+    assert not same_code(commits, root=tmp_path)  # flocking_env.py changed
     assert not same_code([commits[0], "unrecorded"], root=tmp_path)
