@@ -7,7 +7,8 @@
 
 The figures are data (FIGURES): 12 distinct configurations (CONFIGS), each run once per seed even where two figures
 share it (MADDPG is Fig. 2's baseline and Fig. 3's "no help"). Each run is
-`python SCRIPT --seed S --no-cuda --exp-name NAME [its flags] --env-kwargs JSON` in OUT/, logged by run.py's
+`python SCRIPT --seed S --no-cuda --exp-name NAME [its flags] --env-kwargs JSON` in OUT/, JSON by default the
+paper-difficulty preset (8 agents, sensing radius 0.6 m; docs/flocking_env.md), logged by run.py's
 run_logged to OUT/logs/NAME__S.log (first lines: the command and the git commit) with OMP_NUM_THREADS=1. A run that
 ends writes OUT/logs/NAME__S.json (command, exit code, wall time, git commit); one that exited 0 with the same flags
 is skipped on a rerun, a failed or interrupted one is redone. OUT/logs/NAME__S.lock (created atomically, holding the
@@ -31,6 +32,9 @@ from dataclasses import dataclass
 import tyro
 from plot import check_commits, draw, final_table, improvement_table, load
 from run import ROOT, last_line, run_logged
+
+# the environment the matrix runs on, chosen by MADDPG's success alone before any MH run on it (docs/flocking_env.md)
+PAPER_DIFFICULTY = '{"n_agents": 8, "sensing_radius": 0.6}'
 
 # NAME: (script, its flags); NAME is also the run's --exp-name, so logs and TensorBoard runs never collide
 CONFIGS = {
@@ -93,8 +97,9 @@ class Args:
     """runs at a time on this machine (each gets one thread)"""
     out: str = "results/paper"
     """the output folder: logs/ (logs, records, locks), runs/ (TensorBoard), slurm/ (Slurm logs)"""
-    env_kwargs: str = "{}"
-    """JSON keyword arguments of the environment, passed to every run"""
+    env_kwargs: str = PAPER_DIFFICULTY
+    """JSON keyword arguments of the environment, passed to every run; the default is the paper-difficulty preset
+    (docs/flocking_env.md), '{}' is the default environment"""
     dry_run: bool = False
     """print the commands, one per line, and nothing else"""
     slurm: bool = False

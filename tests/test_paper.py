@@ -304,3 +304,9 @@ def test_commits_that_differ_only_outside_the_run_code_are_the_same_code(tmp_pat
     assert same_code(commits[:5], root=tmp_path)
     assert not same_code(commits, root=tmp_path)  # flocking_env.py changed
     assert not same_code([commits[0], "unrecorded"], root=tmp_path)
+
+
+def test_the_matrix_runs_on_the_paper_difficulty_preset_by_default():
+    lines = paper_cli("--dry-run", "--figures", "fig2").stdout.splitlines()
+    assert lines and all(line.endswith('--env-kwargs \'{"n_agents": 8, "sensing_radius": 0.6}\'') for line in lines)
+    assert json.loads(paper.PAPER_DIFFICULTY) == {"n_agents": 8, "sensing_radius": 0.6}
