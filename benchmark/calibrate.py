@@ -33,8 +33,7 @@ def main():
     if args.n_agents is not None and env_kwargs.get("n_agents", args.n_agents) != args.n_agents:
         parser.error(f"--n-agents {args.n_agents} contradicts the n_agents of --env-kwargs {args.env_kwargs}")
     env_kwargs.setdefault("n_agents", 4 if args.n_agents is None else args.n_agents)
-    n_agents, episodes = env_kwargs["n_agents"], args.episodes
-    print(f"n_agents = {n_agents}, {episodes} episodes per policy, seed {args.seed}, env_kwargs {env_kwargs}\n")
+    print(f"{args.episodes} episodes per policy, seed {args.seed}, env_kwargs {env_kwargs}\n")
     print(
         "| policy | success rate | mean return (per agent) | collisions / episode | episodes with a collision "
         "| episodes with a flock break | timeouts without collision or break | mean length |"

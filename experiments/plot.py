@@ -78,11 +78,12 @@ def check_commits(commits, allow_mixed):
     every = [commit for seeds in commits.values() for commit in seeds.values()]
     bases = Counter(commit.removesuffix("+dirty") for commit in every)
     listing = ", ".join(f"{base[:12]} ({count} runs)" for base, count in bases.most_common())
-    if len(bases) > 1 and not allow_mixed and not same_code(list(bases)):
-        error = f"the logs record {len(bases)} git commits: {listing}; rerun at one commit or pass --allow-mixed-commits"
-        raise SystemExit(f"plot.py: error: {error}")
     if len(bases) > 1:
-        listing += " (the same code)" if same_code(list(bases)) else " (different code, allowed by --allow-mixed-commits)"
+        same = same_code(list(bases))
+        if not same and not allow_mixed:
+            error = f"the logs record {len(bases)} git commits: {listing}; rerun at one commit or pass --allow-mixed-commits"
+            raise SystemExit(f"plot.py: error: {error}")
+        listing += " (the same code)" if same else " (different code, allowed by --allow-mixed-commits)"
     dirty = sum(commit.endswith("+dirty") for commit in every)
     return f"git commit {listing}" + (f", {dirty} of them with uncommitted changes (+dirty)" if dirty else "")
 

@@ -34,10 +34,11 @@ def main():
     if args.window is not None:
         start, end = args.window
         print(f"{len(runs)} runs: " + ", ".join(runs))
+        loaded = [load(run) for run in runs]  # once: reading a run's events is the slow part
         for tag in args.tags:
             values = [
                 s.value
-                for events in map(load, runs)
+                for events in loaded
                 if tag in events.Tags()["scalars"]
                 for s in events.Scalars(tag)
                 if start <= s.step <= end

@@ -410,7 +410,7 @@ def test_calibrate_script_takes_n_agents_from_env_kwargs():
     script = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmark", "calibrate.py")
     run = lambda *a: subprocess.run([sys.executable, script, "--episodes", "5", *a], capture_output=True, text=True)  # noqa: E731
     ok = run("--env-kwargs", '{"n_agents": 6, "sensing_radius": 0.6}')
-    assert ok.returncode == 0 and ok.stdout.startswith("n_agents = 6") and "potential field" in ok.stdout
+    assert ok.returncode == 0 and "'n_agents': 6" in ok.stdout.splitlines()[0] and "potential field" in ok.stdout
     clash = run("--n-agents", "5", "--env-kwargs", '{"n_agents": 6}')
     assert clash.returncode == 2 and "contradicts" in clash.stderr.strip().splitlines()[-1]
     bad = run("--env-kwargs", "{oops")
