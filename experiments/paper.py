@@ -3,7 +3,7 @@
     python experiments/paper.py --dry-run                 # the 60 commands, one per line
     python experiments/paper.py                           # run them here, --workers at a time; rerun to resume
     python experiments/paper.py --slurm                   # or as one Slurm job array (submitit)
-    python experiments/paper.py --plot                    # docs/figures/paper_fig2.png ... and the tables
+    python experiments/paper.py --plot                    # docs/figures/paper_fig2.png ..., the tables, the claims
 
 The figures are data (FIGURES): 12 distinct configurations (CONFIGS), each run once per seed even where two figures
 share it (MADDPG is Fig. 2's baseline and Fig. 3's "no help"). Each run is
@@ -30,6 +30,7 @@ from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 
 import tyro
+from claims import claims_report
 from plot import check_commits, draw, final_table, improvement_table, load
 from run import ROOT, last_line, run_logged
 
@@ -113,7 +114,8 @@ class Args:
     wandb_project_name: str = "mh-marl-paper"
     """the wandb project of --track"""
     plot: bool = False
-    """run nothing: draw FIGURES_DIR/paper_FIG.png from the logs in OUT and print each figure's tables"""
+    """run nothing: draw FIGURES_DIR/paper_FIG.png from the logs in OUT, print each figure's tables and the paper's
+    claims about it, judged (claims.py)"""
     figures_dir: str = "docs/figures"
     """where --plot writes the figures"""
     last: int = 5
@@ -359,7 +361,8 @@ def submit_slurm(jobs, out, args, cluster="slurm"):
 
 
 def plot_figures(args):
-    """Draw FIGURES_DIR/paper_FIG.png for every figure from the logs in OUT and print its two tables."""
+    """Draw FIGURES_DIR/paper_FIG.png for every figure from the logs in OUT and print its two tables, then the paper's
+    claims about the figures with their verdicts (claims.py)."""
     runs, commits = load([args.out])
     for figure in args.figures:
         title, labels = FIGURES[figure]
@@ -378,6 +381,9 @@ def plot_figures(args):
         if missing:
             print(f"missing: {', '.join(missing)}")
         print()
+    print("## The paper's claims, judged by the rules of docs/results.md\n")
+    labels = {figure: FIGURES[figure][1] for figure in args.figures}
+    print("\n".join(claims_report(runs, args.figures, args.last, args.reps, labels)))
 
 
 def main(args):

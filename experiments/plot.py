@@ -7,8 +7,9 @@ NAME, and draws evaluation success rate (fifth-root y scale, as the paper) and e
 scale) against environment steps: the IQM (interquartile mean) over seeds with a 95% confidence band. Prints a
 markdown table of final performance (the mean of each run's last --last evaluations): mean +- std over seeds, and
 the mean and the IQM with 95% CIs; with --improvement-of NAME, a second table of the probability that NAME's final
-performance beats each other run's. Statistics by rliable (Agarwal et al. 2021): stratified bootstrap percentile CIs
-over seeds, seeded, so a table is the same on every call.
+performance beats each other run's, with its verdict: "better" when the 95% CI lies above 1/2, "worse" when
+below, "equal" when every score ties, "inconclusive" otherwise. Statistics by rliable (Agarwal et al. 2021):
+stratified bootstrap percentile CIs over seeds, seeded, so a table is the same on every call.
 
 Figures never mix code silently: the logs must all record the same git commit (their second line), or commits whose
 run code is the same (the top-level scripts, flocking_env.py and requirements.txt: a study commits its logs and docs
@@ -139,22 +140,43 @@ def final_table(runs, last, reps):
     return lines
 
 
+def probability_of_improvement(a, b, reps):
+    """rliable's P(A > B) over pairs of seeds (ties count one half) of two score vectors (seeds,), with its stratified
+    bootstrap 95% CI: (point, low, high)."""
+    points, cis = interval_estimates({"pair": (a[:, None], b[:, None])}, metrics.probability_of_improvement, reps)
+    return points["pair"], cis["pair"][0, 0], cis["pair"][1, 0]
+
+
+def verdict(low, high):
+    """What a 95% CI [low, high] of P(A > B) says, by the rule fixed before the paper matrix ran (docs/results.md):
+    "better" when it lies above 1/2, "worse" when below, "equal" when it is exactly 1/2 on every resample (every
+    score tied, e.g. all zero), "inconclusive" otherwise."""
+    if low > 0.5:
+        return "better"
+    if high < 0.5:
+        return "worse"
+    return "equal" if low == high == 0.5 else "inconclusive"
+
+
 def improvement_table(runs, of, last, reps):
     """Markdown lines: the probability that run name `of` beats each other run name in final success rate and return
-    (P(X > Y) over pairs of seeds, ties counting one half), with stratified bootstrap 95% CIs."""
+    (P(X > Y) over pairs of seeds, ties counting one half), with stratified bootstrap 95% CIs and their verdict."""
     if of not in runs:
         raise SystemExit(f"plot.py: error: --improvement-of {of}: no such run name (have: {', '.join(runs)})")
     finals = {name: final_scores(seeds, last) for name, seeds in runs.items()}
-    lines = [f"| P({of} > baseline) | final success rate [95% CI] | final return [95% CI] |", "|---|---|---|"]
+    lines = [
+        f"| P({of} > baseline) | final success rate [95% CI] | final return [95% CI] | {of} is (success / return) |",
+        "|---|---|---|---|",
+    ]
     for name in finals:
         if name == of:
             continue
-        cells = []
+        cells, verdicts = [], []
         for col in (SUCCESS, RETURN):
-            pair = {name: (finals[of][:, col : col + 1], finals[name][:, col : col + 1])}
-            points, cis = interval_estimates(pair, metrics.probability_of_improvement, reps)
-            cells.append(f"{points[name]:.2f} [{cis[name][0, 0]:.2f}, {cis[name][1, 0]:.2f}]")
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+            point, low, high = probability_of_improvement(finals[of][:, col], finals[name][:, col], reps)
+            cells.append(f"{point:.2f} [{low:.2f}, {high:.2f}]")
+            verdicts.append(verdict(low, high))
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {' / '.join(verdicts)} |")
     return lines
 
 

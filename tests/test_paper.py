@@ -8,11 +8,12 @@ import subprocess
 import sys
 import textwrap
 
+import claims
 import numpy as np
 import paper
 import pytest
 import tyro
-from plot import check_commits, final_scores, improvement_table, interval_estimates, iqm_and_mean, iqm_per_step
+from plot import check_commits, final_scores, improvement_table, interval_estimates, iqm_and_mean, iqm_per_step, verdict
 from rliable import metrics
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -238,7 +239,8 @@ def test_plot_cli_keeps_its_flags_and_adds_the_improvement_table(tmp_path):
     assert (
         table[2].startswith("| maddpg | 3 | ") and table[3].startswith("| mh_maddpg | 3 | ") and "matd3" not in result.stdout
     )
-    assert "| maddpg | 1.00 [1.00, 1.00] | 1.00 [1.00, 1.00] |" in table  # every mh_maddpg seed ends above every maddpg seed
+    # every mh_maddpg seed ends above every maddpg seed
+    assert "| maddpg | 1.00 [1.00, 1.00] | 1.00 [1.00, 1.00] | better / better |" in table
     assert png.stat().st_size > 10_000
 
 
@@ -310,3 +312,65 @@ def test_the_matrix_runs_on_the_paper_difficulty_preset_by_default():
     lines = paper_cli("--dry-run", "--figures", "fig2").stdout.splitlines()
     assert lines and all(line.endswith('--env-kwargs \'{"n_agents": 8, "sensing_radius": 0.6}\'') for line in lines)
     assert json.loads(paper.PAPER_DIFFICULTY) == {"n_agents": 8, "sensing_radius": 0.6}
+
+
+def test_claim_scores_agree_with_a_hand_computation():
+    steps = [50, 100, 150, 200, 250, 300]
+    success = {1: [0.0, 0.2, 0.4, 0.5, 0.3, 0.6], 2: [0.1, 0.1, 0.1, 0.1, 0.1, 0.1]}
+    seeds = {s: np.array([[t, 10 * v, v] for t, v in zip(steps, values)]) for s, values in success.items()}
+    score = lambda name, column=claims.SUCCESS: claims.scores(seeds, name, column, last=2).tolist()
+    assert score("final") == pytest.approx([0.45, 0.1]) and score("margin") == score("final")
+    assert score("final", claims.RETURN) == pytest.approx([4.5, 1.0])
+    assert score("auc") == pytest.approx([2.0 / 6, 0.1])
+    assert score("early_auc") == pytest.approx([0.1, 0.1])  # steps <= 100, a third of 300
+    assert score("instability") == pytest.approx([(0.2 + 0.3) / 2, 0.0])  # steps 200, 250, 300: |0.3-0.5|, |0.6-0.3|
+    with pytest.raises(ValueError, match="unknown score"):
+        claims.scores(seeds, "nope", claims.SUCCESS, 2)
+
+
+def test_a_part_is_judged_by_its_probability_of_improvement_and_a_claim_by_its_parts():
+    assert [verdict(0.6, 0.9), verdict(0.1, 0.4), verdict(0.5, 0.5), verdict(0.3, 0.5), verdict(0.4, 0.8)] == [
+        "better",
+        "worse",
+        "equal",
+        "inconclusive",
+        "inconclusive",
+    ]
+    ramp = lambda level: {s: np.array([[t, level + s, (level + s) / 100] for t in (1, 2, 3)]) for s in (1, 2, 3, 4, 5)}
+    runs = {"high": ramp(50), "low": ramp(0), "mid": ramp(0.5), "zero": {s: np.zeros((3, 3)) for s in (1, 2)}}
+    judge = lambda a, b, score="final": claims.judge_part(runs, claims.Part(score, claims.SUCCESS, a, b), 1, 200)
+    assert judge("high", "low") == ("P(A > B) = 1.00 [1.00, 1.00]", "supported")  # every seed above every seed
+    assert judge("low", "high")[1] == "not supported"
+    assert judge("zero", "zero")[1] == "not supported"  # a tie is not a win
+    assert judge("mid", "low")[0].startswith("P(A > B) = 0.60 [")  # 1.5..5.5 against 1..5: 15 of 25 pairs
+    assert judge("mid", "low")[1] == "inconclusive"
+    assert judge("high", "low", "margin") == ("IQM gap +0.50 (needs >= 0.1)", "supported")
+    assert judge("mid", "low", "margin")[1] == "not supported"  # a gap of half a point
+    assert claims.judge_claim(["supported", "supported"]) == "supported"
+    assert claims.judge_claim(["supported", "inconclusive"]) == "inconclusive"
+    assert claims.judge_claim(["inconclusive", "not supported", "supported"]) == "not supported"
+
+
+def test_every_claim_compares_configurations_of_its_own_figure():
+    for figure, claim_list in claims.CLAIMS.items():
+        for words, parts in claim_list:
+            assert parts, words
+            for part in parts:
+                assert {part.a, part.b} <= set(paper.FIGURES[figure][1]), (figure, words)
+                assert part.score in claims.SCORES and part.column in (claims.SUCCESS, claims.RETURN)
+    assert sum(len(claim_list) for claim_list in claims.CLAIMS.values()) == 12
+
+
+def test_paper_plot_prints_each_claim_with_its_verdict(tmp_path):
+    synthetic_runs(tmp_path, paper.FIGURES["fig3"][1])  # later names learn more: MH-MADDPG is the worst of them
+    argv = ["--plot", "--out", str(tmp_path), "--figures-dir", str(tmp_path / "figures"), "--reps", "100"]
+    result = paper_cli(*argv, "--figures", "fig3")
+    assert result.returncode == 0, result.stderr
+    assert '**fig3: "MH-MADDPG is largely superior to the three ablations throughout training": not supported**' in (
+        result.stdout
+    )
+    assert "| MH-MADDPG > no MARL | final, return | P(A > B) = 0.00 [0.00, 0.00] | not supported |" in result.stdout
+    assert "| no help (MADDPG) > no MARL | final, success | P(A > B) = 0.00 [0.00, 0.00] | not supported |" in result.stdout
+    partial = paper_cli(*argv, "--figures", "fig2")
+    assert partial.returncode == 0, partial.stderr
+    assert '**fig2: "MADDPG-GR results in poor performance": not run** (no logs of maddpg_gr)' in partial.stdout

@@ -1,0 +1,152 @@
+"""The paper's claims about its figures (Qiu et al. 2023, Sec. 4), as data, each judged by a rule fixed before the
+matrix ran (docs/results.md, "How the claims are judged"). `python experiments/paper.py --plot` prints them.
+
+A claim is a list of parts, each "A beats B on SCORE" for one of success rate and return (the paper says "success rate
+and reward" of most claims, and draws both). The scores of a run, from its evaluations:
+    final        the mean of its last `last` evaluations: the tables' final performance
+    auc          the mean of all its evaluations (the area under its learning curve per step): how fast it learns
+    early_auc    the mean of its evaluations in the first third of the budget
+    instability  the mean absolute change between consecutive evaluations in the second half of the budget
+    margin       like final, but judged by the size of the gap: IQM(A) - IQM(B) >= MARGIN (success rate)
+A part is judged by rliable's probability of improvement P(A > B) over pairs of seeds and its stratified bootstrap
+95% CI (plot.verdict): supported when A is "better", not supported when A is "worse" or "equal", inconclusive
+otherwise; a margin part is supported when the gap of the IQMs reaches MARGIN, not supported otherwise. A claim is
+supported when every part is, not supported when any part is not, inconclusive otherwise, and "not run" when a
+configuration it needs has no logs.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from plot import RETURN, SUCCESS, curves, probability_of_improvement, verdict
+from rliable import metrics
+
+MARGIN = 0.1  # "by a large margin": at least 10 points of final success rate between the IQMs
+SCORES = ("final", "auc", "early_auc", "instability", "margin")
+BOTH = (SUCCESS, RETURN)
+FIG2_BASELINES = ("maddpg", "maddpg_gr", "de_maddpg", "seac_maddpg")
+FIG3_ABLATIONS = ("maddpg", "mh_maddpg_no_selectivity", "mh_maddpg_no_marl")
+FIG4_BASELINES = ("matd3", "matd3_gr", "de_matd3", "seac_matd3")
+
+
+@dataclass(frozen=True)
+class Part:
+    """The claim "a beats b on score", for the column (SUCCESS or RETURN) of the runs' evaluations."""
+
+    score: str
+    column: int
+    a: str
+    b: str
+
+
+def beats(score, pairs, columns=BOTH):
+    """The parts "a beats b on score" for every (a, b) of pairs and every column."""
+    return tuple(Part(score, column, a, b) for a, b in pairs for column in columns)
+
+
+# figure: [(the paper's words, the parts that must all hold)]
+CLAIMS = {
+    "fig2": [
+        ("MH-MADDPG learns the fastest", beats("auc", [("mh_maddpg", b) for b in FIG2_BASELINES])),
+        (
+            "MH-MADDPG achieves the best success rate and reward after training",
+            beats("final", [("mh_maddpg", b) for b in FIG2_BASELINES]),
+        ),
+        ("MADDPG-GR results in poor performance", beats("final", [("maddpg", "maddpg_gr")])),
+        (
+            "DE-MADDPG and SEAC-MADDPG surpass MADDPG in success rate and reward",
+            beats("final", [("de_maddpg", "maddpg"), ("seac_maddpg", "maddpg")]),
+        ),
+        (
+            "DE-MADDPG and SEAC-MADDPG are still inferior to MH-MADDPG",
+            beats("final", [("mh_maddpg", "de_maddpg"), ("mh_maddpg", "seac_maddpg")]),
+        ),
+        (
+            "the stability of SEAC-MADDPG is the worst",
+            beats("instability", [("seac_maddpg", b) for b in ("mh_maddpg", "maddpg", "maddpg_gr", "de_maddpg")]),
+        ),
+    ],
+    "fig3": [
+        (
+            "MH-MADDPG is largely superior to the three ablations throughout training",
+            beats("auc", [("mh_maddpg", b) for b in FIG3_ABLATIONS])
+            + beats("final", [("mh_maddpg", b) for b in FIG3_ABLATIONS]),
+        ),
+        (
+            "in contrast to 'no help' (MADDPG), 'no MARL' can hardly improve the performance by training",
+            beats("final", [("maddpg", "mh_maddpg_no_marl")]),
+        ),
+        (
+            "'no selectivity' hinders the training in the early stage",
+            beats("early_auc", [("mh_maddpg", "mh_maddpg_no_selectivity")]),
+        ),
+    ],
+    "fig4": [
+        (
+            "MH-MATD3 surpasses the baselines by a large margin in success rate and reward",
+            beats("final", [("mh_matd3", b) for b in FIG4_BASELINES])
+            + beats("margin", [("mh_matd3", b) for b in FIG4_BASELINES], (SUCCESS,)),
+        ),
+        (
+            "DE-MATD3 and SEAC-MATD3 are even inferior to MATD3",
+            beats("final", [("matd3", "de_matd3"), ("matd3", "seac_matd3")]),
+        ),
+        ("the stability of DE-MATD3 is poor, unlike MH-MATD3", beats("instability", [("de_matd3", "mh_matd3")])),
+    ],
+}
+
+
+def scores(seeds, score, column, last):
+    """array (seeds,): each run's score (see the module's docstring) on column, the runs cut to the shortest."""
+    c = curves(seeds)  # (evaluations, 3, seeds)
+    steps, values = c[:, 0, 0], c[:, column]
+    if score in ("final", "margin"):
+        return values[-last:].mean(0)
+    if score == "auc":
+        return values.mean(0)
+    if score == "early_auc":
+        return values[steps <= steps[-1] / 3].mean(0)
+    if score == "instability":
+        return np.abs(np.diff(values[steps > steps[-1] / 2], axis=0)).mean(0)
+    raise ValueError(f"unknown score {score!r}, not one of {SCORES}")
+
+
+def judge_part(runs, part, last, reps):
+    """(the measurement as text, "supported" / "not supported" / "inconclusive") of one part."""
+    a, b = (scores(runs[name], part.score, part.column, last) for name in (part.a, part.b))
+    if part.score == "margin":
+        gap = metrics.aggregate_iqm(a[:, None]) - metrics.aggregate_iqm(b[:, None])
+        return f"IQM gap {gap:+.2f} (needs >= {MARGIN})", "supported" if gap >= MARGIN else "not supported"
+    point, low, high = probability_of_improvement(a, b, reps)
+    outcome = verdict(low, high)
+    judged = {"better": "supported", "worse": "not supported", "equal": "not supported"}.get(outcome, "inconclusive")
+    return f"P(A > B) = {point:.2f} [{low:.2f}, {high:.2f}]", judged
+
+
+def judge_claim(verdicts):
+    """A claim's verdict from its parts' verdicts."""
+    if "not supported" in verdicts:
+        return "not supported"
+    return "supported" if all(v == "supported" for v in verdicts) else "inconclusive"
+
+
+def claims_report(runs, figures, last, reps, labels=None):
+    """Markdown lines: for each claim of the figures, its verdict, then a table of its parts; labels: {figure: {name:
+    legend label}} (default: the names)."""
+    lines = []
+    for figure in figures:
+        names = (labels or {}).get(figure, {})
+        for words, parts in CLAIMS[figure]:
+            missing = sorted({name for part in parts for name in (part.a, part.b) if name not in runs})
+            if missing:
+                lines += [f'**{figure}: "{words}": not run** (no logs of {", ".join(missing)})', ""]
+                continue
+            judged = [judge_part(runs, part, last, reps) for part in parts]
+            lines += [f'**{figure}: "{words}": {judge_claim([v for _, v in judged])}**', ""]
+            lines += ["| A beats B | score | measured | part |", "|---|---|---|---|"]
+            for part, (measured, v) in zip(parts, judged):
+                column = "success" if part.column == SUCCESS else "return"
+                a, b = (names.get(name, name) for name in (part.a, part.b))
+                lines.append(f"| {a} > {b} | {part.score}, {column} | {measured} | {v} |")
+            lines.append("")
+    return lines
