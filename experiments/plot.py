@@ -7,9 +7,10 @@ NAME, and draws evaluation success rate (fifth-root y scale, as the paper) and e
 scale) against environment steps: the IQM (interquartile mean) over seeds with a 95% confidence band. Prints a
 markdown table of final performance (the mean of each run's last --last evaluations): mean +- std over seeds, and
 the mean and the IQM with 95% CIs; with --improvement-of NAME, a second table of the probability that NAME's final
-performance beats each other run's, with its verdict: "better" when the 95% CI lies above 1/2, "worse" when
-below, "equal" when every score ties, "inconclusive" otherwise. Statistics by rliable (Agarwal et al. 2021):
-stratified bootstrap percentile CIs over seeds, seeded, so a table is the same on every call.
+performance beats each other run's (--improvement-over NAME: that each other run's beats NAME's), with its
+verdict: "better" when the 95% CI lies above 1/2, "worse" when below, "equal" when every score ties, "inconclusive"
+otherwise. Statistics by rliable (Agarwal et al. 2021): stratified bootstrap percentile CIs over seeds, seeded, so a
+table is the same on every call.
 
 Figures never mix code silently: the logs must all record the same git commit (their second line), or commits whose
 run code is the same (the top-level scripts, flocking_env.py and requirements.txt: a study commits its logs and docs
@@ -158,14 +159,18 @@ def verdict(low, high):
     return "equal" if low == high == 0.5 else "inconclusive"
 
 
-def improvement_table(runs, of, last, reps):
+def improvement_table(runs, of, last, reps, over=False):
     """Markdown lines: the probability that run name `of` beats each other run name in final success rate and return
-    (P(X > Y) over pairs of seeds, ties counting one half), with stratified bootstrap 95% CIs and their verdict."""
+    (P(X > Y) over pairs of seeds, ties counting one half), with stratified bootstrap 95% CIs and their verdict; with
+    over, the probability that each other run name beats `of` (a study's settings against one reference)."""
+    flag = "--improvement-over" if over else "--improvement-of"
     if of not in runs:
-        raise SystemExit(f"plot.py: error: --improvement-of {of}: no such run name (have: {', '.join(runs)})")
+        raise SystemExit(f"plot.py: error: {flag} {of}: no such run name (have: {', '.join(runs)})")
     finals = {name: final_scores(seeds, last) for name, seeds in runs.items()}
+    head = f"| P(setting > {of}) |" if over else f"| P({of} > baseline) |"
+    judged = "the setting is" if over else f"{of} is"
     lines = [
-        f"| P({of} > baseline) | final success rate [95% CI] | final return [95% CI] | {of} is (success / return) |",
+        f"{head} final success rate [95% CI] | final return [95% CI] | {judged} (success / return) |",
         "|---|---|---|---|",
     ]
     for name in finals:
@@ -173,7 +178,8 @@ def improvement_table(runs, of, last, reps):
             continue
         cells, verdicts = [], []
         for col in (SUCCESS, RETURN):
-            point, low, high = probability_of_improvement(finals[of][:, col], finals[name][:, col], reps)
+            a, b = (finals[name], finals[of]) if over else (finals[of], finals[name])
+            point, low, high = probability_of_improvement(a[:, col], b[:, col], reps)
             cells.append(f"{point:.2f} [{low:.2f}, {high:.2f}]")
             verdicts.append(verdict(low, high))
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {' / '.join(verdicts)} |")
@@ -226,6 +232,9 @@ def main():
         "--reference", nargs="*", default=[], help="LABEL=SUCCESS_RATE dashed lines, e.g. 'potential field=0.788'"
     )
     parser.add_argument("--improvement-of", default=None, help="also print P(this NAME > each other NAME), final performance")
+    parser.add_argument(
+        "--improvement-over", default=None, help="also print P(each other NAME > this NAME), final performance"
+    )
     parser.add_argument("--allow-mixed-commits", action="store_true", help="plot logs that record different git commits")
     parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples behind every confidence interval")
     args = parser.parse_args()
@@ -238,6 +247,8 @@ def main():
     lines = final_table(runs, args.last, args.reps)
     if args.improvement_of is not None:
         lines += ["", *improvement_table(runs, args.improvement_of, args.last, args.reps)]
+    if args.improvement_over is not None:
+        lines += ["", *improvement_table(runs, args.improvement_over, args.last, args.reps, over=True)]
     print("\n".join(lines))
     draw(runs, args.out, args.title, args.reference, reps=args.reps)
     print(f"\nfinal = mean of each run's last {args.last} evaluations; {note}; figure: {args.out}")

@@ -251,6 +251,20 @@ def test_final_scores_average_the_last_evaluations_and_a_bad_name_is_refused():
         improvement_table({"maddpg": {1: np.zeros((2, 3))}}, "nope", 1, 10)
 
 
+def test_improvement_over_a_reference_is_each_setting_against_it(tmp_path):
+    ramp = lambda level: {s: np.array([[t, level + s, (level + s) / 100] for t in (1, 2)]) for s in (1, 2, 3)}
+    runs = {"ref": ramp(10), "low": ramp(0), "high": ramp(20)}
+    over = improvement_table(runs, "ref", 1, 100, over=True)
+    assert over[0].startswith("| P(setting > ref) |") and over[0].endswith("| the setting is (success / return) |")
+    assert over[2:] == [
+        "| low | 0.00 [0.00, 0.00] | 0.00 [0.00, 0.00] | worse / worse |",
+        "| high | 1.00 [1.00, 1.00] | 1.00 [1.00, 1.00] | better / better |",
+    ]
+    assert improvement_table(runs, "ref", 1, 100)[2] == "| low | 1.00 [1.00, 1.00] | 1.00 [1.00, 1.00] | better / better |"
+    with pytest.raises(SystemExit, match="--improvement-over nope: no such run name"):
+        improvement_table(runs, "nope", 1, 10, over=True)
+
+
 def test_mixing_commits_is_refused_unless_allowed(tmp_path):
     synthetic_runs(tmp_path, ["maddpg"], commit="a" * 40)
     synthetic_runs(tmp_path, ["mh_maddpg"], commit="b" * 40)
