@@ -2,27 +2,31 @@
 matrix ran (docs/results.md, "How the claims are judged"). `python experiments/paper.py --plot` prints them.
 
 A claim is a list of parts, each "A beats B on SCORE" for one of success rate and return (the paper says "success rate
-and reward" of most claims, and draws both). The scores of a run, from its evaluations:
+and reward" of most claims, and draws both). The scores of a run, from its evaluations (all runs of a claim must end
+at the same step, the budget):
     final        the mean of its last `last` evaluations: the tables' final performance
     auc          the mean of all its evaluations (the area under its learning curve per step): how fast it learns
     early_auc    the mean of its evaluations in the first third of the budget
-    instability  the mean absolute change between consecutive evaluations in the second half of the budget
-    margin       like final, but judged by the size of the gap: IQM(A) - IQM(B) >= MARGIN (success rate)
+    gain         final minus its first evaluation: how much training improved it
+    instability  the mean absolute residual of its evaluations in the second half of the budget from their
+                 least-squares line: fluctuation, not trend
+    margin       final, judged by the size of the gap: the IQM of A's minus the IQM of B's, at least MARGIN
 A part is judged by rliable's probability of improvement P(A > B) over pairs of seeds and its stratified bootstrap
 95% CI (plot.verdict): supported when A is "better", not supported when A is "worse" or "equal", inconclusive
-otherwise; a margin part is supported when the gap of the IQMs reaches MARGIN, not supported otherwise. A claim is
-supported when every part is, not supported when any part is not, inconclusive otherwise, and "not run" when a
-configuration it needs has no logs.
+otherwise; a margin part by the bootstrap 95% CI of the IQM gap: supported when it lies at or above MARGIN, not
+supported when below, inconclusive otherwise. A claim is supported when every part is, not supported when any part is
+not, inconclusive otherwise; "not judged" when a configuration it needs has no logs, fewer than MIN_SEEDS runs, or
+runs that end at another step than the others.
 """
 
 from dataclasses import dataclass
 
 import numpy as np
-from plot import RETURN, SUCCESS, curves, probability_of_improvement, verdict
+from plot import MIN_SEEDS, RETURN, SUCCESS, curves, interval_estimates, probability_of_improvement, verdict
 from rliable import metrics
 
-MARGIN = 0.1  # "by a large margin": at least 10 points of final success rate between the IQMs
-SCORES = ("final", "auc", "early_auc", "instability", "margin")
+MARGIN = 0.1  # "by a large margin", "largely superior": at least 10 points of final success rate between the IQMs
+SCORES = ("final", "auc", "early_auc", "gain", "instability", "margin")
 BOTH = (SUCCESS, RETURN)
 FIG2_BASELINES = ("maddpg", "maddpg_gr", "de_maddpg", "seac_maddpg")
 FIG3_ABLATIONS = ("maddpg", "mh_maddpg_no_selectivity", "mh_maddpg_no_marl")
@@ -70,15 +74,16 @@ CLAIMS = {
         (
             "MH-MADDPG is largely superior to the three ablations throughout training",
             beats("auc", [("mh_maddpg", b) for b in FIG3_ABLATIONS])
-            + beats("final", [("mh_maddpg", b) for b in FIG3_ABLATIONS]),
+            + beats("final", [("mh_maddpg", b) for b in FIG3_ABLATIONS])
+            + beats("margin", [("mh_maddpg", b) for b in FIG3_ABLATIONS], (SUCCESS,)),
         ),
         (
             "in contrast to 'no help' (MADDPG), 'no MARL' can hardly improve the performance by training",
-            beats("final", [("maddpg", "mh_maddpg_no_marl")]),
+            beats("gain", [("maddpg", "mh_maddpg_no_marl")]),
         ),
         (
             "'no selectivity' hinders the training in the early stage",
-            beats("early_auc", [("mh_maddpg", "mh_maddpg_no_selectivity")]),
+            beats("early_auc", [("mh_maddpg", "mh_maddpg_no_selectivity"), ("maddpg", "mh_maddpg_no_selectivity")]),
         ),
     ],
     "fig4": [
@@ -106,19 +111,32 @@ def scores(seeds, score, column, last):
         return values.mean(0)
     if score == "early_auc":
         return values[steps <= steps[-1] / 3].mean(0)
+    if score == "gain":
+        return values[-last:].mean(0) - values[0]
     if score == "instability":
-        return np.abs(np.diff(values[steps > steps[-1] / 2], axis=0)).mean(0)
+        late_steps, late = steps[steps > steps[-1] / 2], values[steps > steps[-1] / 2]
+        design = np.stack([late_steps, np.ones_like(late_steps)], axis=1)  # a line per run: late = design @ (slope, level)
+        fit = design @ np.linalg.lstsq(design, late, rcond=None)[0]
+        return np.abs(late - fit).mean(0)
     raise ValueError(f"unknown score {score!r}, not one of {SCORES}")
+
+
+def iqm_gap(a, b):
+    return np.array([metrics.aggregate_iqm(a) - metrics.aggregate_iqm(b)])
 
 
 def judge_part(runs, part, last, reps):
     """(the measurement as text, "supported" / "not supported" / "inconclusive") of one part."""
     a, b = (scores(runs[name], part.score, part.column, last) for name in (part.a, part.b))
+    if np.isnan(a).any() or np.isnan(b).any():  # an env without a success rate
+        return "no values (NaN)", "inconclusive"
     if part.score == "margin":
-        gap = metrics.aggregate_iqm(a[:, None]) - metrics.aggregate_iqm(b[:, None])
-        return f"IQM gap {gap:+.2f} (needs >= {MARGIN})", "supported" if gap >= MARGIN else "not supported"
+        points, cis = interval_estimates({"gap": (a[:, None], b[:, None])}, iqm_gap, reps)
+        gap, (low, high) = points["gap"][0], cis["gap"][:, 0]
+        judged = "supported" if low >= MARGIN else "not supported" if high < MARGIN else "inconclusive"
+        return f"IQM gap {gap:+.2f} [{low:+.2f}, {high:+.2f}] (needs >= {MARGIN})", judged
     point, low, high = probability_of_improvement(a, b, reps)
-    outcome = verdict(low, high)
+    outcome = verdict(low, high, min(len(a), len(b)))
     judged = {"better": "supported", "worse": "not supported", "equal": "not supported"}.get(outcome, "inconclusive")
     return f"P(A > B) = {point:.2f} [{low:.2f}, {high:.2f}]", judged
 
@@ -130,6 +148,21 @@ def judge_claim(verdicts):
     return "supported" if all(v == "supported" for v in verdicts) else "inconclusive"
 
 
+def unjudgeable(runs, names):
+    """Why a claim over the configurations names cannot be judged (None when it can): no logs, too few seeds, or
+    runs that end at different steps (a part would compare A at one horizon with B at another)."""
+    missing = [name for name in names if name not in runs]
+    if missing:
+        return f"no logs of {', '.join(missing)}"
+    few = [f"{name} ({len(runs[name])})" for name in names if len(runs[name]) < MIN_SEEDS]
+    if few:
+        return f"fewer than {MIN_SEEDS} seeds: {', '.join(few)}"
+    ends = {name: sorted({int(r[-1, 0]) for r in runs[name].values()}) for name in names}
+    if len({end for e in ends.values() for end in e}) > 1:
+        return "runs end at different steps: " + ", ".join(f"{name} {'/'.join(map(str, e))}" for name, e in ends.items())
+    return None
+
+
 def claims_report(runs, figures, last, reps, labels=None):
     """Markdown lines: for each claim of the figures, its verdict, then a table of its parts; labels: {figure: {name:
     legend label}} (default: the names)."""
@@ -137,9 +170,9 @@ def claims_report(runs, figures, last, reps, labels=None):
     for figure in figures:
         names = (labels or {}).get(figure, {})
         for words, parts in CLAIMS[figure]:
-            missing = sorted({name for part in parts for name in (part.a, part.b) if name not in runs})
-            if missing:
-                lines += [f'**{figure}: "{words}": not run** (no logs of {", ".join(missing)})', ""]
+            why = unjudgeable(runs, sorted({name for part in parts for name in (part.a, part.b)}))
+            if why:
+                lines += [f'**{figure}: "{words}": not judged** ({why})', ""]
                 continue
             judged = [judge_part(runs, part, last, reps) for part in parts]
             lines += [f'**{figure}: "{words}": {judge_claim([v for _, v in judged])}**', ""]
@@ -149,4 +182,23 @@ def claims_report(runs, figures, last, reps, labels=None):
                 a, b = (names.get(name, name) for name in (part.a, part.b))
                 lines.append(f"| {a} > {b} | {part.score}, {column} | {measured} | {v} |")
             lines.append("")
+    return lines
+
+
+def describe(parts):
+    """The parts of a claim in a line: "score (columns): a > b1, b2; ..." in the order they are listed."""
+    columns = {}  # (score, a, b) -> the columns it is judged on
+    for p in parts:
+        columns.setdefault((p.score, p.a, p.b), []).append("success" if p.column == SUCCESS else "return")
+    groups = {}  # (score, columns, a) -> every b
+    for (score, a, b), cols in columns.items():
+        groups.setdefault((score, " and ".join(cols), a), []).append(b)
+    return "; ".join(f"{score} ({cols}): {a} > {', '.join(bs)}" for (score, cols, a), bs in groups.items())
+
+
+def rules_table():
+    """Markdown lines: every claim and its parts, as docs/results.md lists them (a test keeps the two the same)."""
+    lines = ["| figure | the paper's words | parts: score (columns): A > each B |", "|---|---|---|"]
+    for figure, claim_list in CLAIMS.items():
+        lines += [f"| {figure[-1]} | {words} | {describe(parts)} |" for words, parts in claim_list]
     return lines

@@ -9,8 +9,8 @@ markdown table of final performance (the mean of each run's last --last evaluati
 the mean and the IQM with 95% CIs; with --improvement-of NAME, a second table of the probability that NAME's final
 performance beats each other run's (--improvement-over NAME: that each other run's beats NAME's), with its
 verdict: "better" when the 95% CI lies above 1/2, "worse" when below, "equal" when every score ties, "inconclusive"
-otherwise. Statistics by rliable (Agarwal et al. 2021): stratified bootstrap percentile CIs over seeds, seeded, so a
-table is the same on every call.
+otherwise ("too few seeds" below 3 runs a side). Statistics by rliable (Agarwal et al. 2021): stratified bootstrap
+percentile CIs over seeds, seeded, so a table is the same on every call.
 
 Figures never mix code silently: the logs must all record the same git commit (their second line), or commits whose
 run code is the same (the top-level scripts, flocking_env.py and requirements.txt: a study commits its logs and docs
@@ -39,6 +39,7 @@ from rliable import metrics  # noqa: E402
 EVAL_LINE = re.compile(r"global_step=(\d+), SPS=\d+, eval_return=(\S+), eval_success_rate=(\S+)")
 COMMIT_LINE = re.compile(r"^# git commit (\S+)$", re.MULTILINE)
 SUCCESS, RETURN = 2, 1  # columns of a run's evaluations: step, return, success
+MIN_SEEDS = 3  # fewest runs per side for a verdict: 3 vs 3 seeds all separated by chance has probability 1/20
 
 
 def load(folders):
@@ -116,10 +117,22 @@ def iqm_per_step(scores):
 
 
 def interval_estimates(score_dict, statistic, reps):
-    """rliable's point estimates and stratified bootstrap 95% percentile CIs, with a fixed random state."""
-    with warnings.catch_warnings():  # arch (under rliable) deprecates the RandomState that rliable hands it
-        warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)
-        return rly.get_interval_estimates(score_dict, statistic, reps=reps, random_state=np.random.RandomState(0))
+    """rliable's point estimates and stratified bootstrap 95% percentile CIs, seeded per key: rliable 1.2 draws its
+    resamples from numpy's global random state (not from the random_state it is given), so that state is seeded for
+    each key and restored afterwards. A key's CI is then the same on every call, whichever other keys are asked."""
+    points, cis, state = {}, {}, np.random.get_state()
+    try:
+        with warnings.catch_warnings():  # arch (under rliable) deprecates the RandomState that rliable hands it
+            warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)
+            for key, scores in score_dict.items():
+                np.random.seed(0)
+                point, ci = rly.get_interval_estimates(
+                    {key: scores}, statistic, reps=reps, random_state=np.random.RandomState(0)
+                )
+                points[key], cis[key] = point[key], ci[key]
+    finally:
+        np.random.set_state(state)
+    return points, cis
 
 
 def final_table(runs, last, reps):
@@ -148,10 +161,13 @@ def probability_of_improvement(a, b, reps):
     return points["pair"], cis["pair"][0, 0], cis["pair"][1, 0]
 
 
-def verdict(low, high):
+def verdict(low, high, seeds=MIN_SEEDS):
     """What a 95% CI [low, high] of P(A > B) says, by the rule fixed before the paper matrix ran (docs/results.md):
-    "better" when it lies above 1/2, "worse" when below, "equal" when it is exactly 1/2 on every resample (every
-    score tied, e.g. all zero), "inconclusive" otherwise."""
+    "better" when it lies above 1/2, "worse" when below, "equal" when both its ends are exactly 1/2 (every score tied,
+    e.g. all zero), "inconclusive" otherwise; "too few seeds" when the smaller side has fewer than MIN_SEEDS runs
+    (with 1 seed each, one pair decides P, and its CI is [0, 0] or [1, 1])."""
+    if seeds < MIN_SEEDS:
+        return "too few seeds"
     if low > 0.5:
         return "better"
     if high < 0.5:
@@ -181,7 +197,7 @@ def improvement_table(runs, of, last, reps, over=False):
             a, b = (finals[name], finals[of]) if over else (finals[of], finals[name])
             point, low, high = probability_of_improvement(a[:, col], b[:, col], reps)
             cells.append(f"{point:.2f} [{low:.2f}, {high:.2f}]")
-            verdicts.append(verdict(low, high))
+            verdicts.append(verdict(low, high, min(len(runs[name]), len(runs[of]))))
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {' / '.join(verdicts)} |")
     return lines
 

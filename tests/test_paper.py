@@ -330,39 +330,74 @@ def test_the_matrix_runs_on_the_paper_difficulty_preset_by_default():
 
 def test_claim_scores_agree_with_a_hand_computation():
     steps = [50, 100, 150, 200, 250, 300]
-    success = {1: [0.0, 0.2, 0.4, 0.5, 0.3, 0.6], 2: [0.1, 0.1, 0.1, 0.1, 0.1, 0.1]}
+    success = {1: [0.0, 0.2, 0.4, 0.5, 0.3, 0.6], 2: [0.1, 0.1, 0.1, 0.1, 0.1, 0.1], 3: [0.0, 0.1, 0.2, 0.3, 0.4, 0.5]}
     seeds = {s: np.array([[t, 10 * v, v] for t, v in zip(steps, values)]) for s, values in success.items()}
     score = lambda name, column=claims.SUCCESS: claims.scores(seeds, name, column, last=2).tolist()
-    assert score("final") == pytest.approx([0.45, 0.1]) and score("margin") == score("final")
-    assert score("final", claims.RETURN) == pytest.approx([4.5, 1.0])
-    assert score("auc") == pytest.approx([2.0 / 6, 0.1])
-    assert score("early_auc") == pytest.approx([0.1, 0.1])  # steps <= 100, a third of 300
-    assert score("instability") == pytest.approx([(0.2 + 0.3) / 2, 0.0])  # steps 200, 250, 300: |0.3-0.5|, |0.6-0.3|
+    assert score("final") == pytest.approx([0.45, 0.1, 0.45]) and score("margin") == score("final")
+    assert score("final", claims.RETURN) == pytest.approx([4.5, 1.0, 4.5])
+    assert score("auc") == pytest.approx([2.0 / 6, 0.1, 1.5 / 6])
+    assert score("early_auc") == pytest.approx([0.1, 0.1, 0.05])  # steps <= 100, a third of 300
+    assert score("gain") == pytest.approx([0.45, 0.0, 0.45])
+    # steps 200, 250, 300 (> 150): 0.5, 0.3, 0.6 lie off their line by (1, -2, 1) / 6 of the second difference 0.5;
+    # a straight line, however steep, is not unstable
+    assert score("instability") == pytest.approx([4 * 0.5 / 6 / 3, 0.0, 0.0], abs=1e-12)
     with pytest.raises(ValueError, match="unknown score"):
         claims.scores(seeds, "nope", claims.SUCCESS, 2)
 
 
 def test_a_part_is_judged_by_its_probability_of_improvement_and_a_claim_by_its_parts():
-    assert [verdict(0.6, 0.9), verdict(0.1, 0.4), verdict(0.5, 0.5), verdict(0.3, 0.5), verdict(0.4, 0.8)] == [
+    assert [verdict(0.6, 0.9), verdict(0.1, 0.4), verdict(0.5, 0.5), verdict(0.3, 0.5), verdict(0.5, 0.9)] == [
         "better",
         "worse",
         "equal",
         "inconclusive",
         "inconclusive",
     ]
+    assert verdict(1.0, 1.0, seeds=2) == "too few seeds"
     ramp = lambda level: {s: np.array([[t, level + s, (level + s) / 100] for t in (1, 2, 3)]) for s in (1, 2, 3, 4, 5)}
-    runs = {"high": ramp(50), "low": ramp(0), "mid": ramp(0.5), "zero": {s: np.zeros((3, 3)) for s in (1, 2)}}
+    runs = {"high": ramp(50), "low": ramp(0), "mid": ramp(0.5), "zero": {s: np.zeros((3, 3)) for s in (1, 2, 3)}}
+    runs["nan"] = {s: np.full((3, 3), np.nan) for s in (1, 2, 3)}
     judge = lambda a, b, score="final": claims.judge_part(runs, claims.Part(score, claims.SUCCESS, a, b), 1, 200)
     assert judge("high", "low") == ("P(A > B) = 1.00 [1.00, 1.00]", "supported")  # every seed above every seed
     assert judge("low", "high")[1] == "not supported"
     assert judge("zero", "zero")[1] == "not supported"  # a tie is not a win
     assert judge("mid", "low")[0].startswith("P(A > B) = 0.60 [")  # 1.5..5.5 against 1..5: 15 of 25 pairs
     assert judge("mid", "low")[1] == "inconclusive"
-    assert judge("high", "low", "margin") == ("IQM gap +0.50 (needs >= 0.1)", "supported")
+    assert judge("nan", "low") == ("no values (NaN)", "inconclusive")
+    assert judge("high", "low", "margin") == ("IQM gap +0.50 [+0.48, +0.52] (needs >= 0.1)", "supported")
     assert judge("mid", "low", "margin")[1] == "not supported"  # a gap of half a point
+    wide = {"a": {s: np.array([[1, 0, v]]) for s, v in enumerate([0.0, 0.3, 0.6, 0.9, 1.0])}, "b": ramp(0)}
+    assert claims.judge_part(wide, claims.Part("margin", claims.SUCCESS, "a", "b"), 1, 200)[1] == "inconclusive"
     assert claims.judge_claim(["supported", "supported"]) == "supported"
     assert claims.judge_claim(["supported", "inconclusive"]) == "inconclusive"
     assert claims.judge_claim(["inconclusive", "not supported", "supported"]) == "not supported"
+
+
+def test_a_claim_is_not_judged_on_missing_runs_too_few_seeds_or_different_horizons():
+    run = lambda end: np.array([[t, 0.0, 0.0] for t in range(10, end + 1, 10)])
+    runs = {"a": {s: run(300) for s in (1, 2, 3)}, "b": {s: run(300) for s in (1, 2, 3)}, "two": {1: run(300), 2: run(300)}}
+    runs["cut"] = {1: run(300), 2: run(150), 3: run(300)}
+    assert claims.unjudgeable(runs, ["a", "b"]) is None
+    assert claims.unjudgeable(runs, ["a", "nope"]) == "no logs of nope"
+    assert claims.unjudgeable(runs, ["a", "two"]) == "fewer than 3 seeds: two (2)"
+    assert claims.unjudgeable(runs, ["a", "cut"]) == "runs end at different steps: a 300, cut 150/300"
+
+
+def test_bootstrap_intervals_are_seeded_per_key_and_leave_numpy_alone():
+    rng = np.random.default_rng(1)
+    x, y = rng.random((5, 1)), rng.random((5, 1))
+    np.random.seed(123)
+    before = np.random.get_state()[1].copy()
+    first = interval_estimates({"x": x}, iqm_and_mean, reps=300)[1]["x"]
+    again = interval_estimates({"y": y, "x": x}, iqm_and_mean, reps=300)[1]["x"]  # another key asked first
+    assert np.array_equal(first, again) and first[0, 0] < first[1, 0]
+    assert np.array_equal(np.random.get_state()[1], before)  # the caller's random stream is untouched
+
+
+def test_the_docs_list_every_claim_as_the_code_judges_it():
+    docs = open(os.path.join(ROOT, "docs", "results.md")).read()
+    for line in claims.rules_table():
+        assert line in docs, line
 
 
 def test_every_claim_compares_configurations_of_its_own_figure():
@@ -384,7 +419,7 @@ def test_paper_plot_prints_each_claim_with_its_verdict(tmp_path):
         result.stdout
     )
     assert "| MH-MADDPG > no MARL | final, return | P(A > B) = 0.00 [0.00, 0.00] | not supported |" in result.stdout
-    assert "| no help (MADDPG) > no MARL | final, success | P(A > B) = 0.00 [0.00, 0.00] | not supported |" in result.stdout
+    assert "| no help (MADDPG) > no MARL | gain, success | P(A > B) = 0.00 [0.00, 0.00] | not supported |" in result.stdout
     partial = paper_cli(*argv, "--figures", "fig2")
     assert partial.returncode == 0, partial.stderr
-    assert '**fig2: "MADDPG-GR results in poor performance": not run** (no logs of maddpg_gr)' in partial.stdout
+    assert '**fig2: "MADDPG-GR results in poor performance": not judged** (no logs of maddpg_gr)' in partial.stdout
