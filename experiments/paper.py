@@ -363,14 +363,14 @@ def submit_slurm(jobs, out, args, cluster="slurm"):
 def plot_figures(args):
     """Draw FIGURES_DIR/paper_FIG.png for every figure from the logs in OUT and print its two tables, then the paper's
     claims about the figures with their verdicts (claims.py)."""
-    runs, commits = load([args.out])
+    runs, commits, scripts = load([args.out])
     for figure in args.figures:
         title, labels = FIGURES[figure]
         fig_runs = {name: runs[name] for name in labels if name in runs}
         missing = [name for name in labels if name not in runs]
         if not fig_runs or next(iter(labels)) not in fig_runs:
             raise SystemExit(f"paper.py: error: {figure}: no evaluation logs of {', '.join(missing)} under {args.out}/logs")
-        note = check_commits({name: commits[name] for name in fig_runs}, args.allow_mixed_commits)
+        note = check_commits({name: commits[name] for name in fig_runs}, args.allow_mixed_commits, scripts)
         path = os.path.join(args.figures_dir, f"paper_{figure}.png")
         draw(fig_runs, path, title, labels=labels, reps=args.reps)
         print(f"## {title}\n")

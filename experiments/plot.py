@@ -13,9 +13,9 @@ otherwise ("too few seeds" below 3 runs a side). Statistics by rliable (Agarwal 
 percentile CIs over seeds, seeded, so a table is the same on every call.
 
 Figures never mix code silently: the logs must all record the same git commit (their second line), or commits whose
-run code is the same (the top-level scripts, flocking_env.py and requirements.txt: a study commits its logs and docs
-as it goes), or plot.py
-stops with one line unless --allow-mixed-commits. A "+dirty" commit counts as its base commit (the uncommitted changes
+run code is the same (the scripts those runs ran, named by each log's first line, flocking_env.py and
+requirements.txt: a study commits its logs and docs as it goes, and a change to one script leaves the runs of the
+others comparable), or plot.py stops with one line unless --allow-mixed-commits. A "+dirty" commit counts as its base commit (the uncommitted changes
 are not recorded, so two dirty runs could not be told apart either); the note under the table says how many runs
 were dirty. Logs that record no commit (written before run.py recorded it) count as one commit, "unrecorded".
 """
@@ -38,13 +38,15 @@ from rliable import metrics  # noqa: E402
 
 EVAL_LINE = re.compile(r"global_step=(\d+), SPS=\d+, eval_return=(\S+), eval_success_rate=(\S+)")
 COMMIT_LINE = re.compile(r"^# git commit (\S+)$", re.MULTILINE)
+SCRIPT_WORD = re.compile(r"(\S+\.py)(?:\s|$)")  # the script in a log's first line, the command
 SUCCESS, RETURN = 2, 1  # columns of a run's evaluations: step, return, success
 MIN_SEEDS = 3  # fewest runs per side for a verdict: 3 vs 3 seeds all separated by chance has probability 1/20
 
 
 def load(folders):
-    """({name: {seed: array (evaluations, 3) of step, return, success}}, {name: {seed: git commit of the run}})"""
-    runs, commits = defaultdict(dict), defaultdict(dict)
+    """({name: {seed: array (evaluations, 3) of step, return, success}}, {name: {seed: git commit of the run}},
+    {name: {seed: the script it ran, None when its command names none}})"""
+    runs, commits, scripts = defaultdict(dict), defaultdict(dict), defaultdict(dict)
     for folder in folders:
         for path in sorted(glob.glob(os.path.join(folder, "logs", "*__*.log"))):
             name, seed = os.path.basename(path)[: -len(".log")].rsplit("__", 1)
@@ -54,20 +56,26 @@ def load(folders):
                 runs[name][int(seed)] = np.array(rows)
                 commit = COMMIT_LINE.search(text)
                 commits[name][int(seed)] = commit.group(1) if commit else "unrecorded"
-    return runs, commits
+                script = SCRIPT_WORD.search(text.split("\n", 1)[0])
+                scripts[name][int(seed)] = os.path.basename(script.group(1)) if script else None
+    return runs, commits, scripts
 
 
-RUN_CODE = (":(glob)*.py", "requirements.txt")  # what a run executes: the top-level scripts, the env, the pins
+RUN_CODE = (":(glob)*.py", "requirements.txt")  # what a run may execute: the top-level scripts, the env, the pins
+SHARED_CODE = ("flocking_env.py", "requirements.txt")  # what every script executes besides itself
 
 
-def same_code(commits, root=None):
-    """True when git knows every commit and they hold the same RUN_CODE (they may differ in docs, results, tests,
-    experiments/ and benchmark/, which do not change what a run computes)."""
+def same_code(commits, scripts=None, root=None):
+    """True when git knows every commit and they hold the same run code: the scripts the runs ran, flocking_env.py
+    and requirements.txt (each script imports only flocking_env.py from the project), or, when the scripts are not
+    known, every top-level script. Commits may differ in docs, results, tests, experiments/, benchmark/ and the
+    scripts no run ran."""
     root = root or os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    paths = RUN_CODE if not scripts or None in scripts else (*sorted(scripts), *SHARED_CODE)
     first, *others = commits
     for commit in others:
         try:
-            diff = subprocess.run(["git", "diff", "--quiet", first, commit, "--", *RUN_CODE], cwd=root, capture_output=True)
+            diff = subprocess.run(["git", "diff", "--quiet", first, commit, "--", *paths], cwd=root, capture_output=True)
         except OSError:
             return False
         if diff.returncode != 0:  # 1: the code differs; 128: a commit git does not know ("unrecorded", another clone)
@@ -75,14 +83,15 @@ def same_code(commits, root=None):
     return True
 
 
-def check_commits(commits, allow_mixed):
-    """The one-line note on the commits behind the runs; exits with one line when their code differs, unless
-    allow_mixed."""
+def check_commits(commits, allow_mixed, scripts=None):
+    """The one-line note on the commits behind the runs (scripts: {name: {seed: script}} as load gives them, to
+    compare only the code the runs ran); exits with one line when their code differs, unless allow_mixed."""
     every = [commit for seeds in commits.values() for commit in seeds.values()]
     bases = Counter(commit.removesuffix("+dirty") for commit in every)
     listing = ", ".join(f"{base[:12]} ({count} runs)" for base, count in bases.most_common())
     if len(bases) > 1:
-        same = same_code(list(bases))
+        ran = {script for name in commits for script in (scripts or {}).get(name, {None: None}).values()}
+        same = same_code(list(bases), ran)
         if not same and not allow_mixed:
             error = f"the logs record {len(bases)} git commits: {listing}; rerun at one commit or pass --allow-mixed-commits"
             raise SystemExit(f"plot.py: error: {error}")
@@ -254,12 +263,12 @@ def main():
     parser.add_argument("--allow-mixed-commits", action="store_true", help="plot logs that record different git commits")
     parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples behind every confidence interval")
     args = parser.parse_args()
-    runs, commits = load(args.folders)
+    runs, commits, scripts = load(args.folders)
     if args.names is not None:
         runs = {name: runs[name] for name in args.names if name in runs}
     if not runs:
         raise SystemExit(f"no evaluation logs under {args.folders}")
-    note = check_commits({name: commits[name] for name in runs}, args.allow_mixed_commits)
+    note = check_commits({name: commits[name] for name in runs}, args.allow_mixed_commits, scripts)
     lines = final_table(runs, args.last, args.reps)
     if args.improvement_of is not None:
         lines += ["", *improvement_table(runs, args.improvement_of, args.last, args.reps)]

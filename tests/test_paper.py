@@ -310,7 +310,7 @@ def test_commits_that_differ_only_outside_the_run_code_are_the_same_code(tmp_pat
     git("config", "user.name", "t")
     commits = []
     steps = [("maddpg.py", "x = 1\n"), ("results/a/logs/m__1.log", "log\n"), ("docs/x.md", "doc\n"), ("tests/t.py", "t\n")]
-    steps += [("experiments/run.py", "r\n"), ("flocking_env.py", "e\n")]
+    steps += [("experiments/run.py", "r\n"), ("mh_maddpg.py", "y = 2\n"), ("flocking_env.py", "e\n")]
     for path, text in steps:
         os.makedirs(os.path.dirname(tmp_path / path), exist_ok=True)
         (tmp_path / path).write_text(text)
@@ -318,8 +318,25 @@ def test_commits_that_differ_only_outside_the_run_code_are_the_same_code(tmp_pat
         git("commit", "-qm", path)
         commits.append(git("rev-parse", "HEAD"))
     assert same_code(commits[:5], root=tmp_path)
-    assert not same_code(commits, root=tmp_path)  # flocking_env.py changed
+    assert not same_code(commits[:6], root=tmp_path)  # mh_maddpg.py changed: with no scripts named, every script counts
+    assert same_code(commits[:6], {"maddpg.py"}, root=tmp_path)  # ... but no run ran it
+    assert not same_code(commits[:6], {"maddpg.py", "mh_maddpg.py"}, root=tmp_path)
+    assert not same_code(commits[:6], {"maddpg.py", None}, root=tmp_path)  # a run whose script is unknown
+    assert not same_code(commits, {"maddpg.py"}, root=tmp_path)  # flocking_env.py changed
     assert not same_code([commits[0], "unrecorded"], root=tmp_path)
+
+
+def test_plot_reads_the_script_each_run_ran_from_its_command(tmp_path):
+    from plot import load
+
+    synthetic_runs(tmp_path, ["maddpg"], seeds=(1,))
+    path = tmp_path / "logs" / "mh_x__1.log"
+    path.write_text("/v/bin/python /repo/mh_maddpg.py --seed 1 --no-cuda --exp-name mh_x\n# git commit abc\n")
+    path.write_text(path.read_text() + "global_step=10000, SPS=1, eval_return=1.00, eval_success_rate=0.50\n")
+    (tmp_path / "logs" / "odd__1.log").write_text("echo hi\nglobal_step=10, SPS=1, eval_return=1.00, eval_success_rate=0.50\n")
+    _, commits, scripts = load([tmp_path])
+    assert scripts == {"maddpg": {1: "maddpg.py"}, "mh_x": {1: "mh_maddpg.py"}, "odd": {1: None}}
+    assert commits["mh_x"] == {1: "abc"} and commits["odd"] == {1: "unrecorded"}
 
 
 def test_the_matrix_runs_on_the_paper_difficulty_preset_by_default():
