@@ -15,9 +15,10 @@ percentile CIs over seeds, seeded, so a table is the same on every call.
 Figures never mix code silently: the logs must all record the same git commit (their second line), or commits whose
 run code is the same (the scripts those runs ran, named by each log's first line, flocking_env.py and
 requirements.txt: a study commits its logs and docs as it goes, and a change to one script leaves the runs of the
-others comparable), or plot.py stops with one line unless --allow-mixed-commits. A "+dirty" commit counts as its base commit (the uncommitted changes
-are not recorded, so two dirty runs could not be told apart either); the note under the table says how many runs
-were dirty. Logs that record no commit (written before run.py recorded it) count as one commit, "unrecorded".
+others comparable), or plot.py stops with one line unless --allow-mixed-commits. A "+dirty" commit counts as its
+base commit (the uncommitted changes are not recorded, so two dirty runs could not be told apart either); the note
+under the table says how many runs were dirty. Logs that record no commit (written before run.py recorded it) count
+as one commit, "unrecorded".
 """
 
 import argparse
