@@ -9,11 +9,17 @@ agents in Python, as most MADDPG implementations do; maddpg.py holds stacked wei
 for all agents). Minibatch sampling is outside the timed region. Prints milliseconds per update and the ratio.
 The second table times one update of every algorithm script (discovered like the tests do; the TD3 files average
 their actor and off-actor steps) relative to maddpg.py's, round-robin so that load on the machine hits all alike.
+
+    python benchmark/update_speed.py --before /tmp/before [--scripts mh_maddpg mh_matd3]
+
+measures a change instead: DIR is a checkout of the code before it (`git worktree add /tmp/before HEAD~1`), and
+every script whose file differs there (or those named) is timed before and after, round-robin, at n = 3, 4 and 8.
 """
 
 import argparse
 import copy
 import importlib
+import importlib.util
 import os
 import sys
 import time
@@ -110,6 +116,47 @@ def script_update(module, n, obs_dim, act_dim, args):
     return step
 
 
+def load_script(path, name):
+    """The script at path as a module called name: a second copy of a script (the code before a change)."""
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def before_after(cli, args):
+    """Print the update time of each changed script before (in cli.before) and after (here) a change."""
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    read = lambda folder, name: open(os.path.join(folder, f"{name}.py")).read()
+    if not os.path.isdir(cli.before):
+        sys.exit(f"update_speed.py: error: --before {cli.before}: not a folder")
+    present = [m for m in MODULES if os.path.isfile(os.path.join(cli.before, f"{m}.py"))]
+    unknown = [name for name in cli.scripts or [] if name not in present]
+    if unknown:
+        sys.exit(f"update_speed.py: error: --scripts {' '.join(unknown)}: not a script in both checkouts")
+    names = cli.scripts or [m for m in present if read(cli.before, m) != read(here, m)]
+    if not names:
+        sys.exit(f"update_speed.py: error: no script differs between {cli.before} and {here}; name some with --scripts")
+    print(f"torch {torch.__version__}, {cli.threads} threads, batch 256, obs_dim = 4n, round-robin over {cli.rounds} rounds\n")
+    print("| script | n agents | before (ms) | after (ms) | speed-up |")
+    print("|---|---|---|---|---|")
+    for n in (3, 4, 8):
+        obs_dim, act_dim = 4 * n, 2
+        data = fake_batch(n, 256, obs_dim, act_dim)
+        steps = {}
+        for name in names:
+            before = load_script(os.path.join(cli.before, f"{name}.py"), f"before_{name}")
+            steps[name, "before"] = script_update(before, n, obs_dim, act_dim, args)
+            steps[name, "after"] = script_update(importlib.import_module(name), n, obs_dim, act_dim, args)
+        times = {key: [] for key in steps}
+        for _ in range(cli.rounds):
+            for key, step in steps.items():
+                times[key].append(ms_per_call(step, data, max(1, cli.repeats // cli.rounds)))
+        for name in names:
+            before, after = (float(np.median(times[name, when])) for when in ("before", "after"))
+            print(f"| {name}.py | {n} | {before:.2f} | {after:.2f} | {before / after:.2f}x |")
+
+
 def ms_per_call(fn, data, repeats):
     for _ in range(10):
         fn(data)
@@ -124,10 +171,14 @@ def main():
     parser.add_argument("--repeats", type=int, default=200)
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
     parser.add_argument("--rounds", type=int, default=5, help="round-robin rounds of the script table")
+    parser.add_argument("--before", default=None, help="a checkout of the code before a change: time it against this one")
+    parser.add_argument("--scripts", nargs="+", default=None, help="with --before: the scripts to time (default: changed)")
     cli = parser.parse_args()
     torch.set_num_threads(cli.threads)
     args = SimpleNamespace(gamma=0.95, tau=0.01, global_reward=False, policy_noise=0.2, noise_clip=0.5)
-    args.__dict__.update(eta=0.05, beta=2.0, no_selectivity=False, no_marl=False, seac_lambda=1.0)
+    args.__dict__.update(eta=0.05, beta=2.0, no_selectivity=False, no_marl=False, seac_lambda=1.0, alpha_from_grad=False)
+    if cli.before is not None:
+        return before_after(cli, args)
     print(
         f"torch {torch.__version__}, {cli.threads} threads, flocking observation sizes (obs_dim = 4n), "
         f"{cli.repeats} updates per cell\n"
