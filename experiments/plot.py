@@ -5,7 +5,8 @@
 Reads every `logs/NAME__SEED.log` under the given folders (the evaluation lines the scripts print), groups runs by
 NAME, and draws evaluation success rate (fifth-root y scale, as the paper) and evaluation return (symmetric-log y
 scale) against environment steps: the IQM (interquartile mean) over seeds with a 95% confidence band. Prints a
-markdown table of final performance (the mean of each run's last --last evaluations): mean +- std over seeds, and
+markdown table of final performance (the mean of each run's last --last evaluations; --last 0: of all of them, how
+fast it learns): mean +- std over seeds, and
 the mean and the IQM with 95% CIs; with --improvement-of NAME, a second table of the probability that NAME's final
 performance beats each other run's (--improvement-over NAME: that each other run's beats NAME's), with its
 verdict: "better" when the 95% CI lies above 1/2, "worse" when below, "equal" when every score ties, "inconclusive"
@@ -108,8 +109,14 @@ def curves(seeds):
 
 
 def final_scores(seeds, last):
-    """array (seeds, 3): each run's mean over its last `last` evaluations (column 0 is the step)."""
-    return curves(seeds)[-last:].mean(0).T
+    """array (seeds, 3): each run's mean over its last `last` evaluations, or over all of them when last is 0 (the
+    area under its learning curve per step: how fast it learns); column 0 is the step."""
+    return curves(seeds)[-last:].mean(0).T if last else curves(seeds).mean(0).T
+
+
+def measured(last):
+    """What a table of final_scores(seeds, last) measures, in its header."""
+    return "final" if last else "mean over training of the"
 
 
 def iqm_and_mean(scores):
@@ -148,8 +155,8 @@ def interval_estimates(score_dict, statistic, reps):
 def final_table(runs, last, reps):
     """Markdown lines: per run name, seeds, then for success rate and return: mean +- std [95% CI], IQM [95% CI]."""
     lines = [
-        "| algorithm | seeds | final success rate, mean +- std [95% CI] | IQM [95% CI] "
-        "| final return, mean +- std [95% CI] | IQM [95% CI] |",
+        f"| algorithm | seeds | {measured(last)} success rate, mean +- std [95% CI] | IQM [95% CI] "
+        f"| {measured(last)} return, mean +- std [95% CI] | IQM [95% CI] |",
         "|---|---|---|---|---|---|",
     ]
     finals = {name: final_scores(seeds, last) for name, seeds in runs.items()}
@@ -196,7 +203,7 @@ def improvement_table(runs, of, last, reps, over=False):
     head = f"| P(setting > {of}) |" if over else f"| P({of} > baseline) |"
     judged = "the setting is" if over else f"{of} is"
     lines = [
-        f"{head} final success rate [95% CI] | final return [95% CI] | {judged} (success / return) |",
+        f"{head} {measured(last)} success rate [95% CI] | {measured(last)} return [95% CI] | {judged} (success / return) |",
         "|---|---|---|---|",
     ]
     for name in finals:
@@ -253,7 +260,9 @@ def main():
     parser.add_argument("--out", default="curves.png")
     parser.add_argument("--title", default="")
     parser.add_argument("--names", nargs="*", default=None, help="only the runs of these NAMEs (default: every run found)")
-    parser.add_argument("--last", type=int, default=5, help="evaluations averaged for the final performance")
+    parser.add_argument(
+        "--last", type=int, default=5, help="evaluations averaged for the final performance; 0: all (how fast runs learn)"
+    )
     parser.add_argument(
         "--reference", nargs="*", default=[], help="LABEL=SUCCESS_RATE dashed lines, e.g. 'potential field=0.788'"
     )
@@ -277,7 +286,8 @@ def main():
         lines += ["", *improvement_table(runs, args.improvement_over, args.last, args.reps, over=True)]
     print("\n".join(lines))
     draw(runs, args.out, args.title, args.reference, reps=args.reps)
-    print(f"\nfinal = mean of each run's last {args.last} evaluations; {note}; figure: {args.out}")
+    what = f"final = mean of each run's last {args.last} evaluations" if args.last else "the mean of all evaluations"
+    print(f"\n{what}; {note}; figure: {args.out}")
 
 
 if __name__ == "__main__":

@@ -13,7 +13,16 @@ import numpy as np
 import paper
 import pytest
 import tyro
-from plot import check_commits, final_scores, improvement_table, interval_estimates, iqm_and_mean, iqm_per_step, verdict
+from plot import (
+    check_commits,
+    final_scores,
+    final_table,
+    improvement_table,
+    interval_estimates,
+    iqm_and_mean,
+    iqm_per_step,
+    verdict,
+)
 from rliable import metrics
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -247,6 +256,9 @@ def test_plot_cli_keeps_its_flags_and_adds_the_improvement_table(tmp_path):
 def test_final_scores_average_the_last_evaluations_and_a_bad_name_is_refused():
     seeds = {1: np.array([[1.0, 0.0, 0.0], [2.0, 4.0, 1.0], [3.0, 6.0, 0.5]]), 2: np.array([[1.0, 1.0, 0.0], [2.0, 2.0, 0.0]])}
     assert final_scores(seeds, 2).tolist() == [[1.5, 2.0, 0.5], [1.5, 1.5, 0.0]]  # cut to the shortest run first
+    assert final_scores(seeds, 0).tolist() == [[1.5, 2.0, 0.5], [1.5, 1.5, 0.0]]  # 0: every evaluation (of 2)
+    assert final_scores({1: seeds[1]}, 0).tolist() == [[2.0, 10 / 3, 0.5]]
+    assert final_table({1: seeds}, 0, 10)[0].startswith("| algorithm | seeds | mean over training of the success rate,")
     with pytest.raises(SystemExit, match="--improvement-of nope: no such run name"):
         improvement_table({"maddpg": {1: np.zeros((2, 3))}}, "nope", 1, 10)
 
