@@ -291,6 +291,21 @@ def joint_with_expected(pi, expected):
     return slots.transpose(1, 2).reshape(n, batch, -1)
 
 
+def q_of_proposals(qf, observations, actions, proposals):
+    """Q_i(o, a_i = p, a_-i from the buffer) for k proposals p per agent i: observations (n, B, obs_dim), actions
+    (n, B, act_dim), proposals (n, k, B, act_dim) -> (n, k, B). The same as calling qf on the k proposals folded into
+    the batch axis (tested), with the first layer's joint-observation part, the same for all k, computed once."""
+    n, k, batch, _ = proposals.shape
+    joint_observations = joint(observations)  # (n, B, n * obs_dim): QNetwork's input is [observations, actions]
+    split = joint_observations.shape[-1]
+    hidden_observations = torch.baddbmm(qf.fc1.bias, joint_observations, qf.fc1.weight[:, :split])  # (n, B, hidden)
+    joint_actions = joint_with_own(actions.repeat(1, k, 1), proposals.flatten(1, 2))  # (n, k * B, n * act_dim)
+    hidden = torch.bmm(joint_actions, qf.fc1.weight[:, split:]).unflatten(1, (k, batch)) + hidden_observations[:, None]
+    x = F.relu(hidden.flatten(1, 2))
+    x = F.relu(qf.fc2(x))
+    return qf.fc3(x).squeeze(-1).unflatten(1, (k, batch))
+
+
 def help_loss(pi, expected_for_me, q_own, q_expected, eta, selective=True):
     """Eq. 5 per agent: pi (n, B, d), expected_for_me = mu_j(o, i) (n, n - 1, B, d), q_own (n, B), q_expected (n, n - 1, B).
 
@@ -382,14 +397,8 @@ def update(
         with torch.no_grad():
             expected = expected_actor(joint(data.observations))  # mu_i(o): (n_agents, batch, n_agents - 1, act_dim)
             expected_for_me = expected_of(expected)  # mu_j(o, i) for every agent i: (n_agents, n_agents - 1, batch, act_dim)
-            # Q_i(o, a_i = mu_j(o, i)) for all n - 1 proposals in one critic call: the proposals are folded into the
-            # batch axis, so the joint observations and the buffer actions are repeated once per proposal
-            batch = data.actions.shape[1]
-            others_actions = data.actions.repeat(1, n_agents - 1, 1)  # (n_agents, (n_agents - 1) * batch, act_dim)
-            q_expected = qf1(
-                joint(data.observations).repeat(1, n_agents - 1, 1),
-                joint_with_own(others_actions, expected_for_me.flatten(1, 2)),
-            ).unflatten(1, (n_agents - 1, batch))  # (n_agents, n_agents - 1, batch)
+            # Q_i(o, a_i = mu_j(o, i)) for all n - 1 proposals, the other agents' actions from the buffer: (n, n - 1, batch)
+            q_expected = q_of_proposals(qf1, data.observations, data.actions, expected_for_me)
 
         # actors (eq. 6): the MADDPG loss (eq. 3) plus alpha_i (eq. 7) times the help loss (eq. 5)
         pi = actor(data.observations)  # (n_agents, batch, act_dim)

@@ -62,6 +62,26 @@ def test_joint_with_expected_puts_own_action_in_own_slot():
     torch.testing.assert_close(out[2, 0], torch.tensor([20.0, 21.0, 102.0]))
 
 
+@pytest.mark.parametrize("module", ["mh_maddpg", "mh_matd3"])
+def test_q_of_proposals_is_the_critic_on_each_proposal_in_agent_i_s_slot(module):
+    module = __import__(module)
+    n, b, k = 4, 6, 3
+    envs = fake_envs(n=n)
+    data = batch(n=n, b=b)
+    qf = module.QNetwork(envs)
+    proposals = torch.rand(n, k, b, envs.act_dim) * 2 - 1
+    joint_obs = module.joint(data.observations)
+    by_hand = torch.stack([qf(joint_obs, module.joint_with_own(data.actions, proposals[:, p])) for p in range(k)], 1)
+    q = module.q_of_proposals(qf, data.observations, data.actions, proposals)
+    assert q.shape == (n, k, b)
+    torch.testing.assert_close(q, by_hand)
+    # the proposal sits in agent i's own slot: critic i sees a change of the proposal for agent i and no other
+    moved = proposals.clone()
+    moved[2] += 0.5
+    changed = (module.q_of_proposals(qf, data.observations, data.actions, moved) - q).abs().amax(dim=(1, 2))
+    assert changed[2] > 1e-4 and torch.all(changed[[0, 1, 3]] == 0)
+
+
 # Eq. 5 ---------------------------------------------------------------------------------------------------------------
 
 
