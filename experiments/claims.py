@@ -22,7 +22,7 @@ runs that end at another step than the others.
 from dataclasses import dataclass
 
 import numpy as np
-from plot import MIN_SEEDS, RETURN, SUCCESS, curves, interval_estimates, probability_of_improvement, verdict
+from plot import MIN_SEEDS, RETURN, SUCCESS, curves, final_scores, interval_estimates, probability_of_improvement, verdict
 from rliable import metrics
 
 MARGIN = 0.1  # "by a large margin", "largely superior": at least 10 points of final success rate between the IQMs
@@ -106,13 +106,13 @@ def scores(seeds, score, column, last):
     c = curves(seeds)  # (evaluations, 3, seeds)
     steps, values = c[:, 0, 0], c[:, column]
     if score in ("final", "margin"):
-        return values[-last:].mean(0)
+        return final_scores(seeds, last)[:, column]
     if score == "auc":
-        return values.mean(0)
+        return final_scores(seeds, 0)[:, column]
     if score == "early_auc":
         return values[steps <= steps[-1] / 3].mean(0)
     if score == "gain":
-        return values[-last:].mean(0) - values[0]
+        return final_scores(seeds, last)[:, column] - values[0]
     if score == "instability":
         late_steps, late = steps[steps > steps[-1] / 2], values[steps > steps[-1] / 2]
         design = np.stack([late_steps, np.ones_like(late_steps)], axis=1)  # a line per run: late = design @ (slope, level)

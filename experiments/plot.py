@@ -92,7 +92,7 @@ def check_commits(commits, allow_mixed, scripts=None):
     bases = Counter(commit.removesuffix("+dirty") for commit in every)
     listing = ", ".join(f"{base[:12]} ({count} runs)" for base, count in bases.most_common())
     if len(bases) > 1:
-        ran = {script for name in commits for script in (scripts or {}).get(name, {None: None}).values()}
+        ran = {script for name in commits for script in scripts[name].values()} if scripts else None
         same = same_code(list(bases), ran)
         if not same and not allow_mixed:
             error = f"the logs record {len(bases)} git commits: {listing}; rerun at one commit or pass --allow-mixed-commits"
