@@ -189,8 +189,9 @@ class QNetwork(nn.Module):
         self.fc3 = StackedLinear(n, 64, 1)
 
     def forward(self, x, a):
-        x = torch.cat([x, a], -1)
-        x = F.relu(self.fc1(x))
+        # fc1 on [x, a], in two parts: a pass that needs gradients only for a (the actors') skips x's wide part
+        split = x.shape[-1]
+        x = F.relu(torch.baddbmm(self.fc1.bias, x, self.fc1.weight[:, :split]) + torch.bmm(a, self.fc1.weight[:, split:]))
         x = F.relu(self.fc2(x))
         return self.fc3(x).squeeze(-1)
 
@@ -304,6 +305,7 @@ def update(
 
     if update_actor:
         # actors (eq. 3): each agent's own action from its actor, the others' from the buffer
+        qf1.requires_grad_(False)  # only the actors move here: no gradients for the critics' weights
         pi = actor(data.observations)  # (n_agents, batch, act_dim)
         q_own = qf1(joint(data.observations), joint_with_own(data.actions, pi))  # (n_agents, batch)
         actor_loss = -q_own.mean(1)  # (n_agents,)
@@ -311,6 +313,7 @@ def update(
         actor_optimizer.zero_grad()
         actor_loss.sum().backward()
         actor_optimizer.step()
+        qf1.requires_grad_(True)
         logs["losses/actor_loss"] = actor_loss.detach()
 
     # critics (eq. 1-2), with the min of the twin targets on smoothed target actions

@@ -226,8 +226,9 @@ class QNetwork(nn.Module):
         self.fc3 = StackedLinear(n, 64, 1)
 
     def forward(self, x, a):
-        x = torch.cat([x, a], -1)
-        x = F.relu(self.fc1(x))
+        # fc1 on [x, a], in two parts: a pass that needs gradients only for a (the actors') skips x's wide part
+        split = x.shape[-1]
+        x = F.relu(torch.baddbmm(self.fc1.bias, x, self.fc1.weight[:, :split]) + torch.bmm(a, self.fc1.weight[:, split:]))
         x = F.relu(self.fc2(x))
         return self.fc3(x).squeeze(-1)
 
@@ -310,14 +311,17 @@ def joint_with_expected(pi, expected):
 def q_of_proposals(qf, observations, actions, proposals):
     """Q_i(o, a_i = p, a_-i from the buffer) for k proposals p per agent i: observations (n, B, obs_dim), actions
     (n, B, act_dim), proposals (n, k, B, act_dim) -> (n, k, B). The same as calling qf on the k proposals folded into
-    the batch axis (tested), with the first layer's joint-observation part, the same for all k, computed once."""
-    n, k, batch, _ = proposals.shape
-    joint_observations = joint(observations)  # (n, B, n * obs_dim): QNetwork's input is [observations, actions]
+    the batch axis (tested), for less: fc1 is linear, so on a proposal it is fc1 on the buffer's sample plus the change
+    in agent i's slot alone, (p - a_i) W_ii, and its wide joint part is computed once for all k."""
+    n, k, batch, act_dim = proposals.shape
+    joint_observations, joint_actions = joint(observations), joint(actions)  # QNetwork's input is [observations, actions]
     split = joint_observations.shape[-1]
-    hidden_observations = torch.baddbmm(qf.fc1.bias, joint_observations, qf.fc1.weight[:, :split])  # (n, B, hidden)
-    joint_actions = joint_with_own(actions.repeat(1, k, 1), proposals.flatten(1, 2))  # (n, k * B, n * act_dim)
-    hidden = torch.bmm(joint_actions, qf.fc1.weight[:, split:]).unflatten(1, (k, batch)) + hidden_observations[:, None]
-    x = F.relu(hidden.flatten(1, 2))
+    hidden = torch.baddbmm(qf.fc1.bias, joint_observations, qf.fc1.weight[:, :split])
+    hidden = hidden + torch.bmm(joint_actions, qf.fc1.weight[:, split:])  # fc1 on the buffer's sample: (n, B, hidden)
+    agents = torch.arange(n, device=proposals.device)
+    own_weight = qf.fc1.weight[:, split:].unflatten(1, (n, act_dim))[agents, agents]  # W_ii: (n, act_dim, hidden)
+    change = torch.bmm((proposals - actions[:, None]).flatten(1, 2), own_weight)  # (n, k * B, hidden)
+    x = F.relu(change.unflatten(1, (k, batch)) + hidden[:, None]).flatten(1, 2)
     x = F.relu(qf.fc2(x))
     return qf.fc3(x).squeeze(-1).unflatten(1, (k, batch))
 
@@ -411,14 +415,15 @@ def update(
     logs = {}
 
     if update_actor:
-        # expected actions for every agent i from every mu_j, j != i
+        # expected actions for every agent i from every mu_j, j != i (with their graph: mu moves only in eq. 4 below)
+        expected = expected_actor(joint(data.observations))  # mu_i(o): (n_agents, batch, n_agents - 1, act_dim)
         with torch.no_grad():
-            expected = expected_actor(joint(data.observations))  # mu_i(o): (n_agents, batch, n_agents - 1, act_dim)
             expected_for_me = expected_of(expected)  # mu_j(o, i) for every agent i: (n_agents, n_agents - 1, batch, act_dim)
             # Q_i(o, a_i = mu_j(o, i)) for all n - 1 proposals, the other agents' actions from the buffer: (n, n - 1, batch)
             q_expected = q_of_proposals(qf1, data.observations, data.actions, expected_for_me)
 
         # actors (eq. 6): the MADDPG loss (eq. 3) plus alpha_i (eq. 7) times the help loss (eq. 5)
+        qf1.requires_grad_(False)  # only the actors move here: no gradients for the critics' weights
         pi = actor(data.observations)  # (n_agents, batch, act_dim)
         q_own = qf1(joint(data.observations), joint_with_own(data.actions, pi))  # (n_agents, batch)
         actor_loss = -q_own.mean(1)  # (n_agents,)
@@ -445,6 +450,7 @@ def update(
         actor_optimizer.zero_grad()
         mh_actor_loss.sum().backward()
         actor_optimizer.step()
+        qf1.requires_grad_(True)
         logs["losses/actor_loss"] = actor_loss.detach()
 
     # critics (eq. 1-2), with the min of the twin targets on smoothed target actions
@@ -478,12 +484,13 @@ def update(
         # expected-action policies (eq. 4): only mu_i moves, with the updated pi_i and Q_i held fixed
         with torch.no_grad():
             pi = actor(data.observations)
-        joint_observations = joint(data.observations)
-        expected_loss = -qf1(joint_observations, joint_with_expected(pi, expected_actor(joint_observations))).mean(1)
+        qf1.requires_grad_(False)  # only mu moves here
+        expected_loss = -qf1(joint(data.observations), joint_with_expected(pi, expected)).mean(1)
         check_finite("mh/expected_loss", expected_loss)
         expected_optimizer.zero_grad()
         expected_loss.sum().backward()
         expected_optimizer.step()
+        qf1.requires_grad_(True)
         logs["mh/actor_loss"] = mh_actor_loss.detach()
         logs["mh/alpha"] = alpha
         logs["mh/help_loss"] = mh_help_loss.detach()

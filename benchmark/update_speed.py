@@ -14,6 +14,8 @@ their actor and off-actor steps) relative to maddpg.py's, round-robin so that lo
 
 measures a change instead: DIR is a checkout of the code before it (`git worktree add /tmp/before HEAD~1`), and
 every script whose file differs there (or those named) is timed before and after, round-robin, at n = 3, 4 and 8.
+On a machine busy with other work (training runs), `--clock cpu --threads 1` times this process's CPU time instead of
+the elapsed time, which the other processes' turns on the cores inflate.
 """
 
 import argparse
@@ -158,13 +160,16 @@ def before_after(cli, args):
             print(f"| {name}.py | {n} | {before:.2f} | {after:.2f} | {before / after:.2f}x |")
 
 
+CLOCK = time.perf_counter  # --clock cpu: time.process_time
+
+
 def ms_per_call(fn, data, repeats):
     for _ in range(10):
         fn(data)
-    start = time.perf_counter()
+    start = CLOCK()
     for _ in range(repeats):
         fn(data)
-    return (time.perf_counter() - start) / repeats * 1000
+    return (CLOCK() - start) / repeats * 1000
 
 
 def main():
@@ -174,7 +179,15 @@ def main():
     parser.add_argument("--rounds", type=int, default=5, help="round-robin rounds of the script table")
     parser.add_argument("--before", default=None, help="a checkout of the code before a change: time it against this one")
     parser.add_argument("--scripts", nargs="+", default=None, help="with --before: the scripts to time (default: changed)")
+    parser.add_argument(
+        "--clock",
+        choices=("wall", "cpu"),
+        default="wall",
+        help="wall: elapsed time (an idle machine); cpu: this process's CPU time, steadier on a busy machine with --threads 1",
+    )
     cli = parser.parse_args()
+    global CLOCK
+    CLOCK = time.process_time if cli.clock == "cpu" else time.perf_counter
     torch.set_num_threads(cli.threads)
     args = SimpleNamespace(gamma=0.95, tau=0.01, global_reward=False, policy_noise=0.2, noise_clip=0.5)
     args.__dict__.update(eta=0.05, beta=2.0, no_selectivity=False, no_marl=False, seac_lambda=1.0, alpha_from_grad=False)

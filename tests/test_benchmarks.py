@@ -23,7 +23,7 @@ def test_before_after_times_the_changed_scripts_and_refuses_bad_input(tmp_path):
     assert result.returncode == 0, result.stderr
     rows = [line for line in result.stdout.splitlines() if line.startswith("| mh_maddpg.py |")]
     assert [row.split(" | ")[1] for row in rows] == ["3", "4", "8"] and "| maddpg.py |" not in result.stdout
-    named = update_speed("--before", str(tmp_path), "--scripts", "maddpg", "--repeats", "2", "--rounds", "1")
+    named = update_speed("--before", str(tmp_path), "--scripts", "maddpg", "--repeats", "2", "--rounds", "1", "--clock", "cpu")
     assert named.returncode == 0 and named.stdout.count("| maddpg.py |") == 3, named.stderr
     for argv, message in [
         (["--before", str(tmp_path / "nope")], "not a folder"),

@@ -152,3 +152,37 @@ def test_actor_and_targets_move_only_on_policy_steps(module):
     logs = learner.update(batch(), base_args(), update_actor=True)
     assert "losses/actor_loss" in logs
     assert {name for name in nets if moved(name)} == set(nets)
+
+
+@pytest.mark.parametrize("module", MODULES)
+def test_critic_is_one_mlp_on_the_joint_input(module):
+    """QNetwork computes fc1 on [x, a] in two parts (for speed): it is the MLP on the concatenated input, per agent,
+    wherever the input is split between x and a."""
+    module = __import__(module)
+    envs = fake_envs()
+    torch.manual_seed(0)
+    qf = module.QNetwork(envs)
+    x, a = torch.randn(3, 7, 15), torch.randn(3, 7, 6)
+    full = torch.cat([x, a], -1)
+    with torch.no_grad():
+        for i in range(3):
+            h = F.relu(full[i] @ qf.fc1.weight[i] + qf.fc1.bias[i])
+            h = F.relu(h @ qf.fc2.weight[i] + qf.fc2.bias[i])
+            torch.testing.assert_close(qf(x, a)[i], (h @ qf.fc3.weight[i] + qf.fc3.bias[i]).squeeze(-1))
+        for split in (0, 4, 21):
+            torch.testing.assert_close(qf(full[..., :split], full[..., split:]), qf(x, a))
+
+
+@pytest.mark.parametrize("module", MODULES)
+def test_critic_weight_gradients_are_computed_once_per_update(module):
+    """The actors' (and MH's mu's) passes through the critics compute no gradient for the critics' weights, only the
+    critic step does (one backward pass); the critics are trainable again after the update."""
+    learner = Learner(__import__(module), fake_envs())
+    critics = {name: net for name, net in learner.networks().items() if name.startswith("qf") and not name.endswith("_target")}
+    calls = {name: 0 for name in critics}
+    for name, net in critics.items():
+        for p in net.parameters():
+            p.register_hook(lambda grad, name=name: calls.__setitem__(name, calls[name] + 1))
+    learner.update(batch(), base_args(), update_actor=True)
+    assert calls == {name: len(list(net.parameters())) for name, net in critics.items()}
+    assert all(p.requires_grad for net in critics.values() for p in net.parameters())

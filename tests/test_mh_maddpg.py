@@ -161,6 +161,22 @@ def test_update_steps_mu_but_the_expected_loss_does_not_move_actor_or_critic():
     assert not torch.equal(setup[2].fc1.weight, reference[2].fc1.weight)
 
 
+@pytest.mark.parametrize("module", ["mh_maddpg", "mh_matd3"])
+def test_expected_loss_is_eq_4_with_the_updated_actor_and_critic_and_mu_before_its_step(module):
+    """Algorithm 1's order: eq. 4 is -Q_i(o, a_i = pi_i(o_i), a_-i = mu_i(o)) with pi_i and Q_i after their steps and
+    mu_i before its own (the update computes mu_i(o) once, before the actor step, and reuses it here)."""
+    module = __import__(module)
+    learner = Learner(module, fake_envs())
+    data = batch()
+    mu_before = copy.deepcopy(learner["expected_actor"])
+    logs = learner.update(data, mh_args(policy_noise=0.2, noise_clip=0.5), update_actor=True)
+    with torch.no_grad():
+        joint_obs = module.joint(data.observations)
+        pi = learner["actor"](data.observations)
+        by_hand = -learner["qf1"](joint_obs, module.joint_with_expected(pi, mu_before(joint_obs))).mean(1)
+    torch.testing.assert_close(logs["mh/expected_loss"], by_hand)
+
+
 # Eq. 6-7 and the ablations -------------------------------------------------------------------------------------------
 
 
