@@ -3,7 +3,7 @@
     python experiments/paper.py --dry-run                 # the 60 commands, one per line
     python experiments/paper.py                           # run them here, --workers at a time; rerun to resume
     python experiments/paper.py --slurm                   # or as one Slurm job array (submitit)
-    python experiments/paper.py --plot                    # docs/figures/paper_fig2.png ..., the tables, the claims
+    python experiments/paper.py --plot                    # docs/figures/paper_fig2.png ..., the tables, the claims, the cost
 
 The figures are data (FIGURES): 12 distinct configurations (CONFIGS), each run once per seed even where two figures
 share it (MADDPG is Fig. 2's baseline and Fig. 3's "no help"). Each run is
@@ -121,7 +121,7 @@ class Args:
     """the wandb project of --track"""
     plot: bool = False
     """run nothing: draw FIGURES_DIR/paper_FIG.png from the logs in OUT, print each figure's tables and the paper's
-    claims about it, judged (claims.py)"""
+    claims about it, judged (claims.py), and what the finished runs cost (minutes per run, run-hours)"""
     figures_dir: str = "docs/figures"
     """where --plot writes the figures"""
     last: int = 5
@@ -528,9 +528,31 @@ def submit_slurm(jobs, out, args, cluster="slurm"):
     return submitted
 
 
+def cost_table(args):
+    """What the finished runs of the matrix (its --figures, --seeds, flags) cost, from their records: per configuration
+    the runs, minutes per run (mean and range) and run-hours with their share, and the total. Markdown lines."""
+    walls = {}
+    for job in make_jobs(args):
+        if finished(args.out, job):
+            with open(job_path(args.out, job, "json")) as f:
+                walls.setdefault(job.name, []).append(json.load(f)["wall_time_s"])
+    total = sum(sum(w) for w in walls.values())
+    if not walls:
+        return ["no finished runs yet"]
+    lines = ["| configuration | runs | minutes per run, mean (min-max) | run-hours | share |", "|---|---|---|---|---|"]
+    for name, w in sorted(walls.items(), key=lambda item: -sum(item[1])):
+        minutes = f"{sum(w) / len(w) / 60:.1f} ({min(w) / 60:.1f}-{max(w) / 60:.1f})"
+        lines.append(f"| {name} | {len(w)} | {minutes} | {sum(w) / 3600:.2f} | {sum(w) / total:.0%} |")
+    runs, hours = sum(len(w) for w in walls.values()), total / 3600
+    lines.append(
+        f"\n{runs} finished runs, {hours:.2f} run-hours: about {hours / args.workers:.1f} hours at --workers {args.workers}"
+    )
+    return lines
+
+
 def plot_figures(args):
     """Draw FIGURES_DIR/paper_FIG.png for every figure from the logs in OUT and print its two tables, then the paper's
-    claims about the figures with their verdicts (claims.py)."""
+    claims about the figures with their verdicts (claims.py), then what the runs cost (cost_table)."""
     runs, commits, scripts = load([args.out])
     # only the runs of this matrix (--seeds, --env-kwargs, --total-timesteps) that finished: one in progress,
     # interrupted or failed would cut its configuration's curves and final scores to its length
@@ -562,6 +584,8 @@ def plot_figures(args):
     print("## The paper's claims, judged by the rules of docs/results.md\n")
     labels = {figure: FIGURES[figure][1] for figure in args.figures}
     print("\n".join(claims_report(runs, args.figures, args.last, args.reps, labels)))
+    print("\n## What the finished runs cost\n")
+    print("\n".join(cost_table(args)))
 
 
 def main(args):

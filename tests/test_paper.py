@@ -652,3 +652,20 @@ def test_plot_leaves_out_a_run_that_ends_before_its_other_seeds(tmp_path):
     assert result.returncode == 0, result.stderr
     assert "| maddpg | 3 |" in result.stdout
     assert "left out: maddpg seed 4 ends at step 20000, its other seeds at 80000" in result.stdout
+
+
+def test_the_cost_table_sums_the_finished_runs_records(tmp_path):
+    os.makedirs(tmp_path / "logs")
+    finish(tmp_path, ["mh_maddpg", "maddpg"], seeds=(1, 2))
+    for name, seed, wall in (("mh_maddpg", 1, 3600.0), ("mh_maddpg", 2, 4800.0), ("maddpg", 1, 1200.0), ("maddpg", 2, 1200.0)):
+        path = tmp_path / "logs" / f"{name}__{seed}.json"
+        record = json.loads(path.read_text())
+        path.write_text(json.dumps({**record, "wall_time_s": wall}))
+    failed = tmp_path / "logs" / "de_maddpg__1.json"  # a failed run costs time too, but is not a finished run
+    failed.write_text(json.dumps({"command": [], "exit_code": 1, "wall_time_s": 99.0, "git_commit": "a" * 40}))
+    args = tyro.cli(paper.Args, args=["--out", str(tmp_path), "--seeds", "1", "2", "--workers", "2"])
+    lines = paper.cost_table(args)
+    assert lines[2] == "| mh_maddpg | 2 | 70.0 (60.0-80.0) | 2.33 | 78% |"
+    assert lines[3] == "| maddpg | 2 | 20.0 (20.0-20.0) | 0.67 | 22% |"
+    assert lines[4] == "\n4 finished runs, 3.00 run-hours: about 1.5 hours at --workers 2"
+    assert paper.cost_table(tyro.cli(paper.Args, args=["--out", str(tmp_path), "--seeds", "3"])) == ["no finished runs yet"]
