@@ -68,12 +68,12 @@ SHARED_CODE = ("flocking_env.py", "requirements.txt")  # what every script execu
 
 
 def same_code(commits, scripts=None, root=None):
-    """True when git knows every commit and they hold the same run code: the scripts the runs ran, flocking_env.py
-    and requirements.txt (each script imports only flocking_env.py from the project), or, when the scripts are not
-    known, every top-level script. Commits may differ in docs, results, tests, experiments/, benchmark/ and the
-    scripts no run ran."""
+    """True when git knows every commit and they hold the same run code: the scripts named, flocking_env.py and
+    requirements.txt (each script imports only flocking_env.py from the project; no script named: only these two),
+    or, when the scripts are not known (None, or None among them), every top-level script. Commits may differ in docs,
+    results, tests, experiments/, benchmark/ and the scripts not named."""
     root = root or os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    paths = RUN_CODE if not scripts or None in scripts else (*sorted(scripts), *SHARED_CODE)
+    paths = RUN_CODE if scripts is None or None in scripts else (*sorted(scripts), *SHARED_CODE)
     first, *others = commits
     for commit in others:
         try:
@@ -85,15 +85,23 @@ def same_code(commits, scripts=None, root=None):
     return True
 
 
-def check_commits(commits, allow_mixed, scripts=None):
+def check_commits(commits, allow_mixed, scripts=None, root=None):
     """The one-line note on the commits behind the runs (scripts: {name: {seed: script}} as load gives them, to
-    compare only the code the runs ran); exits with one line when their code differs, unless allow_mixed."""
+    compare only the code the runs ran); exits with one line when their code differs, unless allow_mixed. The code is
+    the same when every script is the same at the commits of the runs that ran it (a change to mh_maddpg.py between
+    MADDPG's runs and MH's does not count) and flocking_env.py and requirements.txt are the same at all of them."""
     every = [commit for seeds in commits.values() for commit in seeds.values()]
     bases = Counter(commit.removesuffix("+dirty") for commit in every)
     listing = ", ".join(f"{base[:12]} ({count} runs)" for base, count in bases.most_common())
     if len(bases) > 1:
-        ran = {script for name in commits for script in scripts[name].values()} if scripts else None
-        same = same_code(list(bases), ran)
+        ran = defaultdict(set)  # script: the commits of the runs that ran it
+        for name, seeds in commits.items():
+            for seed, commit in seeds.items():
+                ran[scripts[name][seed] if scripts else None].add(commit.removesuffix("+dirty"))
+        if None in ran:  # a run whose script is unknown: every script counts, at every commit
+            same = same_code(list(bases), None, root)
+        else:
+            same = same_code(list(bases), set(), root) and all(same_code(sorted(c), {s}, root) for s, c in ran.items())
         if not same and not allow_mixed:
             error = f"the logs record {len(bases)} git commits: {listing}; rerun at one commit or pass --allow-mixed-commits"
             raise SystemExit(f"plot.py: error: {error}")

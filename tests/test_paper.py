@@ -496,6 +496,18 @@ def test_commits_that_differ_only_outside_the_run_code_are_the_same_code(tmp_pat
     assert not same_code(commits[:6], {"maddpg.py", None}, root=tmp_path)  # a run whose script is unknown
     assert not same_code(commits, {"maddpg.py"}, root=tmp_path)  # flocking_env.py changed
     assert not same_code([commits[0], "unrecorded"], root=tmp_path)
+    assert same_code(commits[:6], set(), root=tmp_path) and not same_code(commits, set(), root=tmp_path)  # env only
+    # runs compare when each script is the same at the commits of the runs that ran it, and the env at all of them
+    from plot import check_commits
+
+    scripts = {"m": {1: "maddpg.py", 2: "maddpg.py"}, "h": {1: "mh_maddpg.py", 2: "mh_maddpg.py"}}
+    same = {"m": {1: commits[0], 2: commits[4]}, "h": {1: commits[5], 2: commits[5] + "+dirty"}}
+    assert "(the same code)" in check_commits(same, False, scripts, root=tmp_path)  # mh_maddpg.py changed before h ran
+    for moved in ({**same, "h": {1: commits[4], 2: commits[5]}}, {**same, "h": {1: commits[5], 2: commits[6]}}):
+        with pytest.raises(SystemExit, match="rerun at one commit"):  # h's own script, or the env, changed between its runs
+            check_commits(moved, False, scripts, root=tmp_path)
+    with pytest.raises(SystemExit, match="rerun at one commit"):  # a script not known: every script counts
+        check_commits(same, False, {**scripts, "h": {1: None, 2: "mh_maddpg.py"}}, root=tmp_path)
 
 
 def test_plot_reads_the_script_each_run_ran_from_its_command(tmp_path):
