@@ -196,11 +196,14 @@ class QNetwork(nn.Module):
         self.fc3 = StackedLinear(n, 64, 1)
 
     def forward(self, x, a):
-        # fc1 on [x, a], in two parts: a pass that needs gradients only for a (the actors') skips x's wide part
-        split = x.shape[-1]
-        x = F.relu(torch.baddbmm(self.fc1.bias, x, self.fc1.weight[:, :split]) + torch.bmm(a, self.fc1.weight[:, split:]))
+        x = F.relu(self.first_layer(x, a))
         x = F.relu(self.fc2(x))
         return self.fc3(x).squeeze(-1)
+
+    def first_layer(self, x, a):
+        """fc1 on [x, a], in two parts: a pass that needs gradients only for a (the actors') skips x's wide part."""
+        split = x.shape[-1]
+        return torch.baddbmm(self.fc1.bias, x, self.fc1.weight[:, :split]) + torch.bmm(a, self.fc1.weight[:, split:])
 
 
 class Actor(nn.Module):

@@ -226,11 +226,14 @@ class QNetwork(nn.Module):
         self.fc3 = StackedLinear(n, 64, 1)
 
     def forward(self, x, a):
-        # fc1 on [x, a], in two parts: a pass that needs gradients only for a (the actors') skips x's wide part
-        split = x.shape[-1]
-        x = F.relu(torch.baddbmm(self.fc1.bias, x, self.fc1.weight[:, :split]) + torch.bmm(a, self.fc1.weight[:, split:]))
+        x = F.relu(self.first_layer(x, a))
         x = F.relu(self.fc2(x))
         return self.fc3(x).squeeze(-1)
+
+    def first_layer(self, x, a):
+        """fc1 on [x, a], in two parts: a pass that needs gradients only for a (the actors') skips x's wide part."""
+        split = x.shape[-1]
+        return torch.baddbmm(self.fc1.bias, x, self.fc1.weight[:, :split]) + torch.bmm(a, self.fc1.weight[:, split:])
 
 
 class Actor(nn.Module):
@@ -314,12 +317,9 @@ def q_of_proposals(qf, observations, actions, proposals):
     the batch axis (tested), for less: fc1 is linear, so on a proposal it is fc1 on the buffer's sample plus the change
     in agent i's slot alone, (p - a_i) W_ii, and its wide joint part is computed once for all k."""
     n, k, batch, act_dim = proposals.shape
-    joint_observations, joint_actions = joint(observations), joint(actions)  # QNetwork's input is [observations, actions]
-    split = joint_observations.shape[-1]
-    hidden = torch.baddbmm(qf.fc1.bias, joint_observations, qf.fc1.weight[:, :split])
-    hidden = hidden + torch.bmm(joint_actions, qf.fc1.weight[:, split:])  # fc1 on the buffer's sample: (n, B, hidden)
+    hidden = qf.first_layer(joint(observations), joint(actions))  # fc1 on the buffer's sample: (n, B, hidden)
     agents = torch.arange(n, device=proposals.device)
-    own_weight = qf.fc1.weight[:, split:].unflatten(1, (n, act_dim))[agents, agents]  # W_ii: (n, act_dim, hidden)
+    own_weight = qf.fc1.weight[:, -n * act_dim :].unflatten(1, (n, act_dim))[agents, agents]  # W_ii: (n, act_dim, hidden)
     change = torch.bmm((proposals - actions[:, None]).flatten(1, 2), own_weight)  # (n, k * B, hidden)
     x = F.relu(change.unflatten(1, (k, batch)) + hidden[:, None]).flatten(1, 2)
     x = F.relu(qf.fc2(x))

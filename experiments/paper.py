@@ -536,9 +536,9 @@ def cost_table(args):
         if finished(args.out, job):
             with open(job_path(args.out, job, "json")) as f:
                 walls.setdefault(job.name, []).append(json.load(f)["wall_time_s"])
-    total = sum(sum(w) for w in walls.values())
     if not walls:
         return ["no finished runs yet"]
+    total = sum(sum(w) for w in walls.values())
     lines = ["| configuration | runs | minutes per run, mean (min-max) | run-hours | share |", "|---|---|---|---|---|"]
     for name, w in sorted(walls.items(), key=lambda item: -sum(item[1])):
         minutes = f"{sum(w) / len(w) / 60:.1f} ({min(w) / 60:.1f}-{max(w) / 60:.1f})"
