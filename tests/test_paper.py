@@ -377,9 +377,11 @@ def test_paper_plot_draws_each_figure_from_synthetic_logs(tmp_path):
     assert missing.returncode != 0 and missing.stderr.startswith("paper.py: error: no finished run of fig4's mh_matd3 under")
     assert "Traceback" not in missing.stderr
     # a matrix under way: the figures with runs are drawn, the others said to be not drawn yet, the claims and cost follow
-    under_way = paper_cli("--plot", "--figures", "fig3", "fig4", "--out", str(tmp_path), "--figures-dir", str(figures), "--reps", "50")
+    flags = ["--out", str(tmp_path), "--figures-dir", str(figures), "--reps", "50"]
+    under_way = paper_cli("--plot", "--figures", "fig3", "fig4", *flags)
     assert under_way.returncode == 0, under_way.stderr
-    assert "not drawn yet: no finished run of mh_matd3 (missing: mh_matd3, matd3, matd3_gr, de_matd3, seac_matd3)" in under_way.stdout
+    not_drawn = "not drawn yet: no finished run of mh_matd3 (missing: mh_matd3, matd3, matd3_gr, de_matd3, seac_matd3)"
+    assert not_drawn in under_way.stdout
     assert "| mh_maddpg_no_marl | 3 |" in under_way.stdout and "## What the finished runs cost" in under_way.stdout
     assert not (figures / "paper_fig4.png").exists()
 
