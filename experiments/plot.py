@@ -196,7 +196,10 @@ def final_table(runs, last, reps):
 
 def probability_of_improvement(a, b, reps):
     """rliable's P(A > B) over pairs of seeds (ties count one half) of two score vectors (seeds,), with its stratified
-    bootstrap 95% CI: (point, low, high)."""
+    bootstrap 95% CI: (point, low, high). The scores are rounded to 9 decimals first: two runs with the same
+    evaluations in another order have means that differ in the last bit (0.958 and 0.9579999999999999), and unrounded
+    their tie would count as a win for one of them."""
+    a, b = np.round(a, 9), np.round(b, 9)  # the logs give 2 decimals, so rounding merges only float noise
     points, cis = interval_estimates({"pair": (a[:, None], b[:, None])}, metrics.probability_of_improvement, reps)
     return points["pair"], cis["pair"][0, 0], cis["pair"][1, 0]
 

@@ -21,6 +21,7 @@ from plot import (
     interval_estimates,
     iqm_and_mean,
     iqm_per_step,
+    probability_of_improvement,
     verdict,
 )
 from rliable import metrics
@@ -330,6 +331,10 @@ def test_rliable_statistics_agree_with_a_hand_computation():
     x, y = np.array([[1.0], [2.0], [3.0], [4.0]]), np.array([[0.0], [2.0], [2.5], [5.0]])
     # pairs with x > y: 1 > 0; 2 > 0; 3 > 0, 2, 2.5; 4 > 0, 2, 2.5; the tie 2 = 2 counts half: (1 + 1 + 3 + 3 + 0.5) / 16
     assert metrics.probability_of_improvement(x, y) == pytest.approx(8.5 / 16)
+    # equal final scores whose evaluations came in another order tie (their float means differ in the last bit)
+    a, b = np.mean([0.97, 0.94, 0.97, 0.94, 0.97]), np.mean([0.94, 0.97, 0.97, 0.97, 0.94])
+    assert a != b
+    assert probability_of_improvement(np.full(3, a), np.full(3, b), reps=50) == (0.5, 0.5, 0.5)  # not 1: not a win
     curve = np.random.default_rng(0).random((5, 1, 7))  # (seeds, tasks, evaluations)
     assert iqm_per_step(curve) == pytest.approx([metrics.aggregate_iqm(curve[..., t]) for t in range(7)])
 
