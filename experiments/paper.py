@@ -564,16 +564,17 @@ def plot_figures(args):
     if left_out:
         why = "not a finished run of this matrix (in progress, interrupted, failed, or other flags)"
         print(f"left out, {why}: {', '.join(left_out)}\n")
-    undrawn = [figure for figure in args.figures if next(iter(FIGURES[figure][1])) not in runs]
-    if len(undrawn) == len(args.figures):  # a figure needs its MH configuration, the one the tables compare with
-        first = ", ".join(f"{figure}'s {next(iter(FIGURES[figure][1]))}" for figure in undrawn)
+    heads = {figure: next(iter(FIGURES[figure][1])) for figure in args.figures}  # the MH configuration it compares with
+    undrawn = [figure for figure, head in heads.items() if head not in runs]  # a figure needs it
+    if len(undrawn) == len(heads):
+        first = ", ".join(f"{figure}'s {heads[figure]}" for figure in undrawn)
         raise SystemExit(f"paper.py: error: no finished run of {first} under {args.out}/logs: nothing to draw")
     for figure in args.figures:
         title, labels = FIGURES[figure]
         fig_runs = {name: runs[name] for name in labels if name in runs}
         missing = [name for name in labels if name not in runs]
         if figure in undrawn:  # the matrix is under way: say so and draw the others
-            print(f"## {title}\n\nnot drawn yet: no finished run of {next(iter(labels))} (missing: {', '.join(missing)})\n")
+            print(f"## {title}\n\nnot drawn yet: no finished run of {heads[figure]} (missing: {', '.join(missing)})\n")
             continue
         note = check_commits({name: commits[name] for name in fig_runs}, args.allow_mixed_commits, scripts)
         path = os.path.join(args.figures_dir, f"paper_{figure}.png")
