@@ -11,11 +11,12 @@ share it (MADDPG is Fig. 2's baseline and Fig. 3's "no help"). Each run is
 paper-difficulty preset (8 agents, sensing radius 0.6 m; docs/flocking_env.md), logged by run.py's
 run_logged to OUT/logs/NAME__S.log (first lines: the command and the git commit) with OMP_NUM_THREADS=1. A run that
 ends writes OUT/logs/NAME__S.json (command, exit code, wall time, git commit); one that exited 0 with the same flags
-is skipped on a rerun, a failed or interrupted one is redone. OUT/logs/NAME__S.lock (created atomically, holding the
-host, its boot id and the process ids and start times of the runner and the run) keeps two invocations on one folder
-from running a job twice; a lock whose processes are all gone on this host (or that was written before its last
-boot) is stale and taken over, one from another host counts as live (delete it by hand if that host died). Ctrl-C
-or SIGTERM stops the runs going (redone next time) and starts no more; `--plot` reads only finished runs.
+is skipped on a rerun, a failed or interrupted one is redone (its log and TensorBoard folder replaced).
+OUT/logs/NAME__S.lock (created atomically, holding the host, its boot id and the process ids and start times of the
+runner and the run) keeps two invocations on one folder from running a job twice; a lock whose processes are all gone
+on this host (or that was written before its last boot) is stale and taken over, one from another host counts as live
+(delete it by hand if that host died). Ctrl-C or SIGTERM stops the runs going (redone next time) and starts no more;
+`--plot` reads only finished runs.
 """
 
 import fcntl
@@ -227,6 +228,13 @@ def finished(out, job):
     return record.get("exit_code") == 0 and result_flags(record.get("command", [])) == result_flags(job.command)
 
 
+def old_run_folders(out, job):
+    """The job's TensorBoard folders of earlier tries, OUT/runs/ENV__NAME__SEED__TIME (the scripts' run name)."""
+    runs = os.path.join(out, "runs")
+    names = os.listdir(runs) if os.path.isdir(runs) else []
+    return [os.path.join(runs, n) for n in sorted(names) if n.split("__")[1:3] == [job.name, str(job.seed)]]
+
+
 def boot_id():
     """This machine's boot id ("-" where /proc has none): a lock written before the last boot is stale whatever its
     process ids, which a new boot hands out again."""
@@ -342,6 +350,8 @@ def run_job(job, out):
         log = job_path(out, job, "log")
         if os.path.exists(job_path(out, job, "json")):  # an old record (other flags, or failed) must not outlive its log
             os.remove(job_path(out, job, "json"))
+        for folder in old_run_folders(out, job):  # nor the TensorBoard folder of an interrupted or failed try
+            shutil.rmtree(folder)
         started = []
 
         def add_pid(pid):  # the run outlives a runner killed hard; its lock must too

@@ -150,6 +150,19 @@ def test_resume_skips_finished_runs_and_redoes_failed_and_interrupted_ones(tmp_p
     assert not list((tmp_path / "logs").glob("*.lock"))
 
 
+def test_a_redone_run_replaces_the_tensorboard_folder_of_its_earlier_try(tmp_path):
+    out = str(tmp_path)
+    os.makedirs(tmp_path / "logs")
+    jobs = stand_in_jobs(out, 2)
+    kept = ["flocking_v0__job1__1__100", "flocking_v0__job0__11__100", "flocking_v0__job0_x__1__100", "notes"]
+    for name in ["flocking_v0__job0__1__100", "flocking_v0__job0__1__200", *kept]:
+        os.makedirs(tmp_path / "runs" / name)
+    (tmp_path / "logs" / "job1__1.json").write_text(json.dumps({"command": list(jobs[1].command), "exit_code": 0}))
+    assert paper.run_local(jobs, out, 1) == 0
+    assert [times_run(out, f"job{k}") for k in range(2)] == [1, 0]
+    assert sorted(os.listdir(tmp_path / "runs")) == sorted(kept)  # job0 seed 1's folders gone; a finished job's stays
+
+
 def dead_pid():
     """The process id of a process that has ended."""
     process = subprocess.Popen([sys.executable, "-c", "pass"])
