@@ -132,7 +132,7 @@ def judge_part(runs, part, last, reps):
         return "no values (NaN)", "inconclusive"
     if part.score == "margin":
         points, cis = interval_estimates({"gap": (a[:, None], b[:, None])}, iqm_gap, reps)
-        gap, (low, high) = points["gap"][0], cis["gap"][:, 0]
+        gap, low, high = np.round([points["gap"][0], *cis["gap"][:, 0]], 9)  # 0.7 - 0.6 is 0.0999...: a gap of 0.1
         judged = "supported" if low >= MARGIN else "not supported" if high < MARGIN else "inconclusive"
         return f"IQM gap {gap:+.2f} [{low:+.2f}, {high:+.2f}] (needs >= {MARGIN})", judged
     point, low, high = probability_of_improvement(a, b, reps)

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import tyro
 from claims import claims_report
-from plot import check_commits, draw, final_table, improvement_table, load
+from plot import STD_NOTE, check_commits, complete_runs, draw, final_table, improvement_table, load
 from run import ROOT, last_line, run_logged
 
 # the environment the matrix runs on, chosen by MADDPG's success alone before any MH run on it (docs/flocking_env.md)
@@ -570,10 +570,14 @@ def plot_figures(args):
     left_out = [f"{name} seed {seed}" for name in runs for seed in sorted(runs[name]) if (name, seed) not in done]
     runs = {name: {seed: r for seed, r in seeds.items() if (name, seed) in done} for name, seeds in runs.items()}
     runs = {name: seeds for name, seeds in runs.items() if seeds}
-    commits = {name: {seed: commits[name][seed] for seed in seeds} for name, seeds in runs.items()}
     if left_out:
         why = "not a finished run of this matrix (in progress, interrupted, failed, or other flags)"
         print(f"left out, {why}: {', '.join(left_out)}\n")
+    runs, misaligned = complete_runs(runs)  # a finished run whose log lost an evaluation line
+    if misaligned:
+        print("\n".join(misaligned) + "\n")
+    commits = {name: {seed: commits[name][seed] for seed in seeds} for name, seeds in runs.items()}
+    check_commits(commits, args.allow_mixed_commits, scripts)  # the claims read every figure's runs, drawn or not
     heads = {figure: next(iter(FIGURES[figure][1])) for figure in args.figures}  # the MH configuration it compares with
     undrawn = [figure for figure, head in heads.items() if head not in runs]  # a figure needs it
     if len(undrawn) == len(heads):
@@ -593,7 +597,7 @@ def plot_figures(args):
         print("\n".join(final_table(fig_runs, args.last, args.reps)))
         if len(fig_runs) > 1:
             print("\n" + "\n".join(improvement_table(fig_runs, next(iter(labels)), args.last, args.reps)))
-        print(f"\nfinal = mean of each run's last {args.last} evaluations; {note}; figure: {path}")
+        print(f"\nfinal = mean of each run's last {args.last} evaluations; {STD_NOTE}; {note}; figure: {path}")
         if missing:
             print(f"missing: {', '.join(missing)}")
         print()

@@ -4,14 +4,15 @@
 
 Reads every `logs/NAME__SEED.log` under the given folders (the evaluation lines the scripts print), groups runs by
 NAME, and draws evaluation success rate (fifth-root y scale, as the paper) and evaluation return (symmetric-log y
-scale) against environment steps: the IQM (interquartile mean) over seeds with a 95% confidence band. Prints a
-markdown table of final performance (the mean of each run's last --last evaluations; --last 0: of all of them, how
-fast it learns): mean +- std over seeds, and
-the mean and the IQM with 95% CIs; with --improvement-of NAME, a second table of the probability that NAME's final
-performance beats each other run's (--improvement-over NAME: that each other run's beats NAME's), with its
-verdict: "better" when the 95% CI lies above 1/2, "worse" when below, "equal" when every score ties, "inconclusive"
-otherwise ("too few seeds" below 3 runs a side). Statistics by rliable (Agarwal et al. 2021): stratified bootstrap
-percentile CIs over seeds, seeded, so a table is the same on every call.
+scale, linear within +-0.1) against environment steps: the IQM (interquartile mean) over seeds with a 95% confidence
+band. Prints a markdown table of final performance (the mean of each run's last --last evaluations; --last 0: of all
+of them, how fast it learns): mean +- std over seeds (ddof 0), and the mean and the IQM with 95% CIs; with
+--improvement-of NAME, a second table of the probability that NAME's final performance beats each other run's
+(--improvement-over NAME: that each other run's beats NAME's), with its verdict: "better" when the 95% CI lies above
+1/2, "worse" when below, "equal" when every score ties, "inconclusive" otherwise ("too few seeds" below 3 runs a side,
+"not compared" when the two end at different steps). Statistics by rliable (Agarwal et al. 2021): stratified
+bootstrap percentile CIs over seeds, seeded, so a table is the same on every call. A run that ends before the other
+seeds of its name, or evaluates at other steps, is left out with a note.
 
 Figures never mix code silently: the logs must all record the same git commit (their second line), or commits whose
 run code is the same (the scripts those runs ran, named by each log's first line, flocking_env.py and
@@ -111,22 +112,32 @@ def check_commits(commits, allow_mixed, scripts=None, root=None):
 
 
 def complete_runs(runs):
-    """(runs without those that end before the longest run of their name, a note on each run left out). A run in
-    progress, stopped or failed would otherwise cut every seed of its name to its length (curves) without a word."""
+    """(runs without those that end before the longest run of their name or evaluate at other steps than the most of
+    its seeds that reach that end, a note on each run left out). curves lines runs up by evaluation, so a run in
+    progress, stopped or failed would otherwise cut every seed of its name to its length, and a log that lost an
+    evaluation line would set its evaluations against its other seeds' of other steps, without a word."""
     kept, notes = {}, []
     for name, seeds in runs.items():
         end = max(r[-1, 0] for r in seeds.values())
-        kept[name] = {seed: r for seed, r in seeds.items() if r[-1, 0] == end}
+        steps = Counter(tuple(r[:, 0]) for r in seeds.values() if r[-1, 0] == end).most_common(1)[0][0]
+        kept[name] = {seed: r for seed, r in seeds.items() if tuple(r[:, 0]) == steps}
         for seed, r in seeds.items():
             if r[-1, 0] < end:
                 notes.append(f"left out: {name} seed {seed} ends at step {r[-1, 0]:.0f}, its other seeds at {end:.0f}")
+            elif seed not in kept[name]:
+                other = sorted(set(steps) ^ set(r[:, 0]))[:3]
+                notes.append(
+                    f"left out: {name} seed {seed} evaluates at other steps than its other seeds "
+                    f"({len(r)} evaluations, theirs {len(steps)}; first difference at step {other[0]:.0f})"
+                )
     if notes:
-        notes.append("(a run left out is in progress, stopped or failed)")
+        notes.append("(a run left out is in progress, stopped or failed, or its log lost or gained an evaluation line)")
     return kept, notes
 
 
 def curves(seeds):
-    """array (evaluations, 3, seeds) of every seed's evaluations, cut to the shortest run."""
+    """array (evaluations, 3, seeds) of every seed's evaluations, cut to the shortest run (by row: complete_runs
+    first leaves out the runs that would misalign)."""
     length = min(len(r) for r in seeds.values())
     return np.stack([r[:length] for r in seeds.values()], axis=-1)
 
@@ -176,7 +187,8 @@ def interval_estimates(score_dict, statistic, reps):
 
 
 def final_table(runs, last, reps):
-    """Markdown lines: per run name, seeds, then for success rate and return: mean +- std [95% CI], IQM [95% CI]."""
+    """Markdown lines: per run name, seeds, then for success rate and return: mean +- std [95% CI], IQM [95% CI]; the
+    std is over seeds with numpy's default ddof 0 (STD_NOTE)."""
     lines = [
         f"| algorithm | seeds | {measured(last)} success rate, mean +- std [95% CI] | IQM [95% CI] "
         f"| {measured(last)} return, mean +- std [95% CI] | IQM [95% CI] |",
@@ -192,6 +204,14 @@ def final_table(runs, last, reps):
             cells[name].append(f"{iqm:.2f} [{iqm_low:.2f}, {iqm_high:.2f}]")
     lines += [f"| {name} | {len(runs[name])} | " + " | ".join(cells[name]) + " |" for name in runs]
     return lines
+
+
+STD_NOTE = "std over seeds with ddof 0"
+
+
+def ends(runs, name):
+    """The last step of name's runs."""
+    return int(max(r[-1, 0] for r in runs[name].values()))
 
 
 def probability_of_improvement(a, b, reps):
@@ -221,7 +241,8 @@ def verdict(low, high, seeds=MIN_SEEDS):
 def improvement_table(runs, of, last, reps, over=False):
     """Markdown lines: the probability that run name `of` beats each other run name in final success rate and return
     (P(X > Y) over pairs of seeds, ties counting one half), with stratified bootstrap 95% CIs and their verdict; with
-    over, the probability that each other run name beats `of` (a study's settings against one reference)."""
+    over, the probability that each other run name beats `of` (a study's settings against one reference). A run name
+    whose runs end at another step than `of`'s is not compared (it would set one horizon against another)."""
     flag = "--improvement-over" if over else "--improvement-of"
     if of not in runs:
         raise SystemExit(f"plot.py: error: {flag} {of}: no such run name (have: {', '.join(runs)})")
@@ -234,6 +255,11 @@ def improvement_table(runs, of, last, reps, over=False):
     ]
     for name in finals:
         if name == of:
+            continue
+        if ends(runs, name) != ends(runs, of):
+            lines.append(
+                f"| {name} | ends at step {ends(runs, name)} | {of} at {ends(runs, of)} | not compared (other horizons) |"
+            )
             continue
         cells, verdicts = [], []
         for col in (SUCCESS, RETURN):
@@ -250,6 +276,19 @@ def fifth_root_scale(ax):
     ax.set_yticks([0, 0.01, 0.1, 0.3, 0.6, 1.0])
 
 
+SYMLOG_TICKS = tuple(m * 10.0**e for e in range(-1, 4) for m in (1, 2, 5))  # 0.1, 0.2, 0.5, 1, 2, 5, ..., 5000
+
+
+def symlog_scale(ax, linthresh=0.1):
+    """A symmetric-log y axis, linear within +-linthresh (matplotlib's default, 2, would leave returns of a few units
+    on a linear axis), ticked at 0 and +-SYMLOG_TICKS within the data, labelled as plain numbers."""
+    ax.set_yscale("symlog", linthresh=linthresh)
+    low, high = ax.get_ylim()
+    ticks = [t for t in sorted((*(-t for t in SYMLOG_TICKS), 0, *SYMLOG_TICKS)) if low <= t <= high]
+    ax.set_yticks(ticks, [f"{t:g}" for t in ticks])
+    ax.set_yticks([], minor=True)
+
+
 def draw(runs, out, title="", references=(), labels=None, reps=2000):
     """Save to out the success-rate and return curves of every run name: IQM over seeds and a 95% CI band."""
     labels = labels or {}
@@ -259,14 +298,16 @@ def draw(runs, out, title="", references=(), labels=None, reps=2000):
         steps = c[:, 0, 0]
         for ax, col in ((ax_s, SUCCESS), (ax_r, RETURN)):
             points, cis = interval_estimates({name: c[:, col].T[:, None, :]}, iqm_per_step, reps)  # (seeds, 1 task, steps)
-            (line,) = ax.plot(steps, points[name], label=f"{labels.get(name, name)} ({len(seeds)} seeds)")
+            (line,) = ax.plot(
+                steps, points[name], label=f"{labels.get(name, name)} ({len(seeds)} seed{'s' * (len(seeds) > 1)})"
+            )
             ax.fill_between(steps, cis[name][0], cis[name][1], color=line.get_color(), alpha=0.2)
     for reference in references:
         label, _, value = reference.rpartition("=")
         ax_s.axhline(float(value), color="grey", linestyle="--", linewidth=1, label=label)
     fifth_root_scale(ax_s)
     ax_s.set_ylim(0, 1)
-    ax_r.set_yscale("symlog")
+    symlog_scale(ax_r)
     ax_s.set_ylabel("evaluation success rate (IQM)")
     ax_r.set_ylabel("evaluation return, mean over agents (IQM)")
     for ax in (ax_s, ax_r):
@@ -316,7 +357,7 @@ def main():
     print("\n".join(lines))
     draw(runs, args.out, args.title, args.reference, reps=args.reps)
     what = f"final = mean of each run's last {args.last} evaluations" if args.last else "the mean of all evaluations"
-    print(f"\n{what}; {note}; figure: {args.out}")
+    print(f"\n{what}; {STD_NOTE}; {note}; figure: {args.out}")
 
 
 if __name__ == "__main__":

@@ -594,6 +594,9 @@ def test_a_part_is_judged_by_its_probability_of_improvement_and_a_claim_by_its_p
     assert judge("nan", "low") == ("no values (NaN)", "inconclusive")
     assert judge("high", "low", "margin") == ("IQM gap +0.50 [+0.48, +0.52] (needs >= 0.1)", "supported")
     assert judge("mid", "low", "margin")[1] == "not supported"  # a gap of half a point
+    edge = {n: {s: np.array([[1, 0, v]]) for s in (1, 2, 3)} for n, v in (("a", 0.7), ("b", 0.6))}
+    # 0.7 - 0.6 is 0.0999... in floats: a gap of exactly 10 points is at or above the margin
+    assert claims.judge_part(edge, claims.Part("margin", claims.SUCCESS, "a", "b"), 1, 50)[1] == "supported"
     wide = {"a": {s: np.array([[1, 0, v]]) for s, v in enumerate([0.0, 0.3, 0.6, 0.9, 1.0])}, "b": ramp(0)}
     assert claims.judge_part(wide, claims.Part("margin", claims.SUCCESS, "a", "b"), 1, 200)[1] == "inconclusive"
     assert claims.judge_claim(["supported", "supported"]) == "supported"
@@ -691,6 +694,53 @@ def test_plot_leaves_out_a_run_that_ends_before_its_other_seeds(tmp_path):
     assert result.returncode == 0, result.stderr
     assert "| maddpg | 3 |" in result.stdout
     assert "left out: maddpg seed 4 ends at step 20000, its other seeds at 80000" in result.stdout
+
+
+def test_plot_leaves_out_a_run_whose_log_lost_an_evaluation_line(tmp_path):
+    from plot import complete_runs
+
+    run = lambda steps: np.array([[t, 1.0, 1.0 if t > 100 else 0.0] for t in steps])
+    full, lost = range(10, 301, 10), [t for t in range(10, 301, 10) if t != 150]
+    runs = {"m": {1: run(lost), 2: run(full), 3: run(full), 4: run(full)}}
+    kept, notes = complete_runs(runs)
+    assert sorted(kept["m"]) == [2, 3, 4]
+    lost_line = "left out: m seed 1 evaluates at other steps than its other seeds (29 evaluations, theirs 30; first"
+    assert notes[0] == lost_line + " difference at step 150)"
+    assert final_scores(kept["m"], 5)[:, 0].tolist() == [280.0] * 3  # the last 5 evaluations, 260..300, of each seed
+
+
+def test_paper_plot_refuses_claims_on_mixed_code_even_of_a_figure_not_drawn(tmp_path):
+    synthetic_runs(tmp_path, ["mh_matd3", "matd3", "de_matd3", "seac_matd3"], commit="a" * 40)  # fig4, drawn
+    synthetic_runs(tmp_path, ["maddpg"], commit="a" * 40)
+    synthetic_runs(tmp_path, ["maddpg_gr", "de_maddpg", "seac_maddpg"], commit="b" * 40)  # fig2: no mh_maddpg yet
+    finish(tmp_path, ["mh_matd3", "matd3", "de_matd3", "seac_matd3", "maddpg", "maddpg_gr", "de_maddpg", "seac_maddpg"])
+    flags = ["--plot", "--figures", "fig2", "fig4", "--out", str(tmp_path), "--figures-dir", str(tmp_path / "f")]
+    refused = paper_cli(*flags, "--reps", "20")
+    assert refused.returncode != 0 and refused.stderr.count("\n") == 1 and "rerun at one commit" in refused.stderr
+    allowed = paper_cli(*flags, "--reps", "20", "--allow-mixed-commits")
+    assert allowed.returncode == 0, allowed.stderr
+    assert '**fig2: "MADDPG-GR results in poor performance": ' in allowed.stdout
+    assert "std over seeds with ddof 0" in allowed.stdout
+
+
+def test_the_return_axis_is_symlog_linear_within_a_tenth_with_plain_labels():
+    import matplotlib.pyplot as plt
+    from plot import symlog_scale
+
+    fig, ax = plt.subplots()
+    ax.plot([0, 1, 2], [-0.21, 1.0, 2.65])
+    symlog_scale(ax)
+    assert ax.get_yscale() == "symlog" and ax.yaxis.get_transform().linthresh == 0.1
+    assert [t.get_text() for t in ax.get_yticklabels()] == ["-0.2", "-0.1", "0", "0.1", "0.2", "0.5", "1", "2"]
+    plt.close(fig)
+
+
+def test_improvement_tables_do_not_compare_runs_of_other_horizons():
+    run = lambda end, v: {s: np.array([[t, v, v] for t in range(10, end + 1, 10)]) for s in (1, 2, 3)}
+    runs = {"ref": run(300, 0.5), "short": run(150, 0.9), "same": run(300, 0.1)}
+    lines = improvement_table(runs, "ref", 1, 50)
+    assert lines[2] == "| short | ends at step 150 | ref at 300 | not compared (other horizons) |"
+    assert lines[3] == "| same | 1.00 [1.00, 1.00] | 1.00 [1.00, 1.00] | better / better |"
 
 
 def test_the_cost_table_sums_the_finished_runs_records(tmp_path):
