@@ -577,7 +577,9 @@ def plot_figures(args):
     if misaligned:
         print("\n".join(misaligned) + "\n")
     commits = {name: {seed: commits[name][seed] for seed in seeds} for name, seeds in runs.items()}
-    check_commits(commits, args.allow_mixed_commits, scripts)  # the claims read every figure's runs, drawn or not
+    check_commits(
+        commits, args.allow_mixed_commits, scripts, prog="paper.py"
+    )  # the claims read every figure's runs, drawn or not
     heads = {figure: next(iter(FIGURES[figure][1])) for figure in args.figures}  # the MH configuration it compares with
     undrawn = [figure for figure, head in heads.items() if head not in runs]  # a figure needs it
     if len(undrawn) == len(heads):
@@ -590,7 +592,7 @@ def plot_figures(args):
         if figure in undrawn:  # the matrix is under way: say so and draw the others
             print(f"## {title}\n\nnot drawn yet: no finished run of {heads[figure]} (missing: {', '.join(missing)})\n")
             continue
-        note = check_commits({name: commits[name] for name in fig_runs}, args.allow_mixed_commits, scripts)
+        note = check_commits({name: commits[name] for name in fig_runs}, args.allow_mixed_commits, scripts, prog="paper.py")
         path = os.path.join(args.figures_dir, f"paper_{figure}.png")
         draw(fig_runs, path, title, labels=labels, reps=args.reps)
         print(f"## {title}\n")

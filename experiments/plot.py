@@ -86,7 +86,7 @@ def same_code(commits, scripts=None, root=None):
     return True
 
 
-def check_commits(commits, allow_mixed, scripts=None, root=None):
+def check_commits(commits, allow_mixed, scripts=None, root=None, prog="plot.py"):
     """The one-line note on the commits behind the runs (scripts: {name: {seed: script}} as load gives them, to
     compare only the code the runs ran); exits with one line when their code differs, unless allow_mixed. The code is
     the same when every script is the same at the commits of the runs that ran it (a change to mh_maddpg.py between
@@ -105,7 +105,7 @@ def check_commits(commits, allow_mixed, scripts=None, root=None):
             same = same_code(list(bases), set(), root) and all(same_code(sorted(c), {s}, root) for s, c in ran.items())
         if not same and not allow_mixed:
             error = f"the logs record {len(bases)} git commits: {listing}; rerun at one commit or pass --allow-mixed-commits"
-            raise SystemExit(f"plot.py: error: {error}")
+            raise SystemExit(f"{prog}: error: {error}")
         listing += " (the same code)" if same else " (different code, allowed by --allow-mixed-commits)"
     dirty = sum(commit.endswith("+dirty") for commit in every)
     return f"git commit {listing}" + (f", {dirty} of them with uncommitted changes (+dirty)" if dirty else "")

@@ -716,7 +716,11 @@ def test_paper_plot_refuses_claims_on_mixed_code_even_of_a_figure_not_drawn(tmp_
     finish(tmp_path, ["mh_matd3", "matd3", "de_matd3", "seac_matd3", "maddpg", "maddpg_gr", "de_maddpg", "seac_maddpg"])
     flags = ["--plot", "--figures", "fig2", "fig4", "--out", str(tmp_path), "--figures-dir", str(tmp_path / "f")]
     refused = paper_cli(*flags, "--reps", "20")
-    assert refused.returncode != 0 and refused.stderr.count("\n") == 1 and "rerun at one commit" in refused.stderr
+    assert (
+        refused.returncode != 0
+        and refused.stderr.count("\n") == 1
+        and refused.stderr.startswith("paper.py: error: the logs record 2 git commits")
+    )
     allowed = paper_cli(*flags, "--reps", "20", "--allow-mixed-commits")
     assert allowed.returncode == 0, allowed.stderr
     assert '**fig2: "MADDPG-GR results in poor performance": ' in allowed.stdout
