@@ -577,9 +577,8 @@ def plot_figures(args):
     if misaligned:
         print("\n".join(misaligned) + "\n")
     commits = {name: {seed: commits[name][seed] for seed in seeds} for name, seeds in runs.items()}
-    check_commits(
-        commits, args.allow_mixed_commits, scripts, prog="paper.py"
-    )  # the claims read every figure's runs, drawn or not
+    # the claims read every figure's runs, drawn or not: one code behind all of them (each figure's note follows)
+    check_commits(commits, args.allow_mixed_commits, scripts, prog="paper.py")
     heads = {figure: next(iter(FIGURES[figure][1])) for figure in args.figures}  # the MH configuration it compares with
     undrawn = [figure for figure, head in heads.items() if head not in runs]  # a figure needs it
     if len(undrawn) == len(heads):

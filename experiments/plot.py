@@ -30,6 +30,7 @@ import re
 import subprocess
 import warnings
 from collections import Counter, defaultdict
+from itertools import zip_longest
 
 import matplotlib
 
@@ -125,10 +126,10 @@ def complete_runs(runs):
             if r[-1, 0] < end:
                 notes.append(f"left out: {name} seed {seed} ends at step {r[-1, 0]:.0f}, its other seeds at {end:.0f}")
             elif seed not in kept[name]:
-                other = sorted(set(steps) ^ set(r[:, 0]))[:3]
+                first = next(k for k, (t, u) in enumerate(zip_longest(r[:, 0], steps)) if t != u)
                 notes.append(
                     f"left out: {name} seed {seed} evaluates at other steps than its other seeds "
-                    f"({len(r)} evaluations, theirs {len(steps)}; first difference at step {other[0]:.0f})"
+                    f"({len(r)} evaluations, theirs {len(steps)}; they part at evaluation {first + 1})"
                 )
     if notes:
         notes.append("(a run left out is in progress, stopped or failed, or its log lost or gained an evaluation line)")

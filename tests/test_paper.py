@@ -704,8 +704,10 @@ def test_plot_leaves_out_a_run_whose_log_lost_an_evaluation_line(tmp_path):
     runs = {"m": {1: run(lost), 2: run(full), 3: run(full), 4: run(full)}}
     kept, notes = complete_runs(runs)
     assert sorted(kept["m"]) == [2, 3, 4]
-    lost_line = "left out: m seed 1 evaluates at other steps than its other seeds (29 evaluations, theirs 30; first"
-    assert notes[0] == lost_line + " difference at step 150)"
+    lost_line = "left out: m seed 1 evaluates at other steps than its other seeds (29 evaluations, theirs 30; they"
+    assert notes[0] == lost_line + " part at evaluation 15)"  # step 150, the 15th
+    twice = {**runs["m"], 1: run([*full[:3], 30, *full[3:]])}  # a line written twice: the same steps, one more row
+    assert sorted(complete_runs({"m": twice})[0]["m"]) == [2, 3, 4]
     assert final_scores(kept["m"], 5)[:, 0].tolist() == [280.0] * 3  # the last 5 evaluations, 260..300, of each seed
 
 
