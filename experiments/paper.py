@@ -94,6 +94,9 @@ FIGURES = {
 class Args:
     figures: tuple[str, ...] = tuple(FIGURES)
     """the figures whose runs to do or draw: any of fig2 (MADDPG family), fig3 (ablations), fig4 (MATD3 family)"""
+    configs: tuple[str, ...] | None = None
+    """run only these configurations of --figures, in this order within each seed, e.g. seac_maddpg seac_matd3
+    (default: all of them, in the figures' order; see CONFIGS)"""
     seeds: tuple[int, ...] = (1, 2, 3, 4, 5)
     """the seeds of every configuration"""
     total_timesteps: int | None = None
@@ -159,8 +162,13 @@ def check(args):
     """Exit with one line on the first bad argument."""
     unknown = [f for f in args.figures if f not in FIGURES]
     errors = [f"--figures: unknown figure {unknown[0]} (known: {', '.join(FIGURES)})"] if unknown else []
-    if not args.figures or not args.seeds or len(set(args.seeds)) != len(args.seeds):
-        errors.append("--figures and --seeds need at least one value each, and the seeds must differ")
+    in_figures = [name for figure in args.figures if figure in FIGURES for name in FIGURES[figure][1]]
+    outside = [name for name in args.configs or () if name not in in_figures]
+    if outside:
+        known = ", ".join(dict.fromkeys(in_figures))
+        errors.append(f"--configs: {outside[0]} is not a configuration of --figures (they have: {known})")
+    if not args.figures or not args.seeds or len(set(args.seeds)) != len(args.seeds) or args.configs == ():
+        errors.append("--figures, --seeds and --configs need at least one value each, and the seeds must differ")
     if args.total_timesteps is not None and args.total_timesteps < 1:
         errors.append(f"--total-timesteps must be positive, got {args.total_timesteps}")
     if args.workers < 1:
@@ -174,6 +182,8 @@ def check(args):
         errors.append(f"--env-kwargs is not valid JSON ({err.msg}): {args.env_kwargs}")
     if args.plot and (args.dry_run or args.slurm):
         errors.append("--plot runs nothing: it goes without --dry-run and --slurm")
+    if args.plot and args.configs is not None:
+        errors.append("--configs picks runs to do; --plot draws whole figures (pick them with --figures)")
     if args.slurm and not args.dry_run and shutil.which("sbatch") is None:
         errors.append("--slurm: no sbatch on this machine's PATH")
     if errors:
@@ -181,8 +191,9 @@ def check(args):
 
 
 def make_jobs(args):
-    """Every run of args.figures, seed by seed (so a partial matrix has every configuration), each configuration once."""
-    names = dict.fromkeys(name for figure in args.figures for name in FIGURES[figure][1])
+    """Every run of args.figures (of args.configs only, in their order, if given), seed by seed (so a partial matrix
+    has every configuration), each configuration once."""
+    names = dict.fromkeys(args.configs or (name for figure in args.figures for name in FIGURES[figure][1]))
     jobs = []
     for seed in args.seeds:
         for name in names:

@@ -110,9 +110,20 @@ def test_subsets_budget_tracking_and_env_kwargs_reach_every_command():
     assert dict(jobs[1].env)["WANDB_TAGS"] == "fig2,fig3"  # MADDPG is in both figures, run once
 
 
+def test_configs_picks_configurations_of_the_figures_in_its_order_within_each_seed():
+    args = tyro.cli(paper.Args, args=["--figures", "fig4", "--configs", "seac_matd3", "matd3_gr", "--seeds", "2", "3"])
+    jobs = paper.make_jobs(args)
+    assert [(job.name, job.seed) for job in jobs] == [("seac_matd3", 2), ("matd3_gr", 2), ("seac_matd3", 3), ("matd3_gr", 3)]
+    matrix = {(job.name, job.seed): job for job in paper.make_jobs(tyro.cli(paper.Args, args=["--seeds", "2", "3"]))}
+    assert all(job == matrix[job.name, job.seed] for job in jobs)  # the matrix's own runs, so either finishes the other
+
+
 @pytest.mark.parametrize(
     "argv, message",
     [
+        (["--dry-run", "--figures", "fig2", "--configs", "matd3"], "paper.py: error: --configs: matd3 is not a configuration"),
+        (["--dry-run", "--configs"], "paper.py: error: --figures, --seeds and --configs need at least one value each"),
+        (["--plot", "--configs", "maddpg"], "paper.py: error: --configs picks runs to do; --plot draws whole figures"),
         (["--dry-run", "--figures", "fig5"], "paper.py: error: --figures: unknown figure fig5 (known: fig2, fig3, fig4)"),
         (["--dry-run", "--env-kwargs", "{bad"], "paper.py: error: --env-kwargs is not valid JSON"),
         (["--dry-run", "--workers", "0"], "paper.py: error: --workers must be positive, got 0"),
