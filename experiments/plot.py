@@ -94,7 +94,7 @@ def check_commits(commits, allow_mixed, scripts=None, root=None, prog="plot.py")
     MADDPG's runs and MH's does not count) and flocking_env.py and requirements.txt are the same at all of them."""
     every = [commit for seeds in commits.values() for commit in seeds.values()]
     bases = Counter(commit.removesuffix("+dirty") for commit in every)
-    listing = ", ".join(f"{base[:12]} ({count} runs)" for base, count in bases.most_common())
+    listing = ", ".join(f"{base[:12]} ({count} run{'s' * (count > 1)})" for base, count in bases.most_common())
     if len(bases) > 1:
         ran = defaultdict(set)  # script: the commits of the runs that ran it
         for name, seeds in commits.items():

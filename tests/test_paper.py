@@ -540,7 +540,9 @@ def test_commits_that_differ_only_outside_the_run_code_are_the_same_code(tmp_pat
 
     scripts = {"m": {1: "maddpg.py", 2: "maddpg.py"}, "h": {1: "mh_maddpg.py", 2: "mh_maddpg.py"}}
     same = {"m": {1: commits[0], 2: commits[4]}, "h": {1: commits[5], 2: commits[5] + "+dirty"}}
-    assert "(the same code)" in check_commits(same, False, scripts, root=tmp_path)  # mh_maddpg.py changed before h ran
+    note = check_commits(same, False, scripts, root=tmp_path)
+    assert "(the same code)" in note  # mh_maddpg.py changed before h ran
+    assert f"{commits[5][:12]} (2 runs), {commits[0][:12]} (1 run), " in note  # one run, not "1 runs"
     for moved in ({**same, "h": {1: commits[4], 2: commits[5]}}, {**same, "h": {1: commits[5], 2: commits[6]}}):
         with pytest.raises(SystemExit, match="rerun at one commit"):  # h's own script, or the env, changed between its runs
             check_commits(moved, False, scripts, root=tmp_path)
