@@ -549,14 +549,34 @@ def submit_slurm(jobs, out, args, cluster="slurm"):
     return submitted
 
 
+def busy_stretches(intervals):
+    """The union of (start, end) intervals as a sorted list of disjoint stretches [start, end]."""
+    stretches = []
+    for start, end in sorted(intervals):
+        if stretches and start <= stretches[-1][1]:
+            stretches[-1][1] = max(stretches[-1][1], end)
+        else:
+            stretches.append([start, end])
+    return stretches
+
+
 def cost_table(args):
     """What the finished runs of the matrix (its --figures, --seeds, flags) cost, from their records: per configuration
-    the runs, minutes per run (mean and range) and run-hours with their share, and the total. Markdown lines."""
-    walls = {}
+    the runs, minutes per run (mean and range) and run-hours with their share, and the total; then the wall time the
+    runs were going, the union of their intervals (each from its TensorBoard folder's start stamp, the scripts' run
+    name ENV__NAME__SEED__TIME, to that plus its recorded wall time). Markdown lines."""
+    walls, intervals, unstamped = {}, [], 0
     for job in make_jobs(args):
         if finished(args.out, job):
             with open(job_path(args.out, job, "json")) as f:
-                walls.setdefault(job.name, []).append(json.load(f)["wall_time_s"])
+                wall = json.load(f)["wall_time_s"]
+            walls.setdefault(job.name, []).append(wall)
+            folders = old_run_folders(args.out, job)
+            try:
+                start = int(folders[-1].rsplit("__", 1)[1])
+                intervals.append((start, start + wall))
+            except (IndexError, ValueError):
+                unstamped += 1
     if not walls:
         return ["no finished runs yet"]
     total = sum(sum(w) for w in walls.values())
@@ -568,6 +588,14 @@ def cost_table(args):
     lines.append(
         f"\n{runs} finished runs, {hours:.2f} run-hours: about {hours / args.workers:.1f} hours at --workers {args.workers}"
     )
+    if intervals:
+        stretches = busy_stretches(intervals)
+        busy = sum(end - start for start, end in stretches) / 3600
+        first, last = (time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(t)) for t in (stretches[0][0], stretches[-1][1]))
+        lines.append(
+            f"wall time with runs going: {busy:.2f} hours in {len(stretches)} stretches, from {first} to {last}"
+            + (f" ({unstamped} run{'s' * (unstamped > 1)} without a TensorBoard folder left out)" if unstamped else "")
+        )
     return lines
 
 

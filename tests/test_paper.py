@@ -762,7 +762,7 @@ def test_improvement_tables_do_not_compare_runs_of_other_horizons():
     assert lines[3] == "| same | 1.00 [1.00, 1.00] | 1.00 [1.00, 1.00] | better / better |"
 
 
-def test_the_cost_table_sums_the_finished_runs_records(tmp_path):
+def test_the_cost_table_sums_the_finished_runs_records_and_their_wall_time(tmp_path):
     os.makedirs(tmp_path / "logs")
     finish(tmp_path, ["mh_maddpg", "maddpg"], seeds=(1, 2))
     for name, seed, wall in (("mh_maddpg", 1, 3600.0), ("mh_maddpg", 2, 4800.0), ("maddpg", 1, 1200.0), ("maddpg", 2, 1200.0)):
@@ -776,4 +776,20 @@ def test_the_cost_table_sums_the_finished_runs_records(tmp_path):
     assert lines[2] == "| mh_maddpg | 2 | 70.0 (60.0-80.0) | 2.33 | 78% |"
     assert lines[3] == "| maddpg | 2 | 20.0 (20.0-20.0) | 0.67 | 22% |"
     assert lines[4] == "\n4 finished runs, 3.00 run-hours: about 1.5 hours at --workers 2"
+    assert len(lines) == 5  # no TensorBoard folders: no wall time
+    # mh_maddpg 1 [0, 3600] and maddpg 1 [1000, 2200] overlap; mh_maddpg 2 [7200, 12000] and maddpg 2 [12000, 13200]
+    # touch: 1.0 + 1.667 hours in 2 stretches. An earlier try's folder of mh_maddpg 2 (older stamp) does not count.
+    t0 = 1_800_000_000  # 2027-01-15 08:00 UTC
+    for name, seed, start in (("mh_maddpg", 1, 0), ("maddpg", 1, 1000), ("mh_maddpg", 2, 5000), ("mh_maddpg", 2, 7200)):
+        os.makedirs(tmp_path / "runs" / f"flocking_v0__{name}__{seed}__{t0 + start}")
+    os.makedirs(tmp_path / "runs" / f"flocking_v0__maddpg__2__{t0 + 12000}")
+    os.makedirs(tmp_path / "runs" / f"flocking_v0__de_maddpg__1__{t0 + 90000}")  # not finished: not counted
+    assert paper.cost_table(args)[5] == (
+        "wall time with runs going: 2.67 hours in 2 stretches, from 2027-01-15 08:00 UTC to 2027-01-15 11:40 UTC"
+    )
+    os.rename(tmp_path / "runs" / f"flocking_v0__maddpg__2__{t0 + 12000}", tmp_path / "runs" / "flocking_v0__maddpg__2__x")
+    assert paper.cost_table(args)[5] == (
+        "wall time with runs going: 2.33 hours in 2 stretches, from 2027-01-15 08:00 UTC to 2027-01-15 11:20 UTC"
+        " (1 run without a TensorBoard folder left out)"
+    )
     assert paper.cost_table(tyro.cli(paper.Args, args=["--out", str(tmp_path), "--seeds", "3"])) == ["no finished runs yet"]
