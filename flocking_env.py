@@ -21,6 +21,7 @@ bounce off each other: a contact is only counted and penalised.
 import dataclasses
 import importlib
 import json
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -548,6 +549,21 @@ class PettingZooVecEnv:
 
     def render(self, env_index=0):
         return self.envs[env_index].render()
+
+
+def machine_memory():
+    """Bytes of memory this process may use: the machine's physical memory, or the cgroup's limit where that is lower
+    (a container or a Slurm job). What the scripts and the env compare their memory estimates against."""
+    limit = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    for path in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
+        try:
+            with open(path) as f:
+                value = f.read().strip()
+        except OSError:
+            continue
+        if value.isdigit():
+            limit = min(limit, int(value))
+    return limit
 
 
 def make_vec_env(env_id=ENV_ID, num_envs=1, seed=None, env_kwargs=None):
