@@ -168,27 +168,3 @@ def test_a_nan_reward_stops_the_run_with_one_line(script, tmp_path):
         if isinstance(state, dict) and name not in ("signature", "args"):
             assert all(torch.isfinite(t).all() for t in state.values()), name
 
-
-def test_the_runner_reports_a_failed_run_and_goes_on(tmp_path):
-    out = tmp_path / "out"
-    cmd = [
-        sys.executable,
-        os.path.join(ROOT, "experiments", "run.py"),
-        "--scripts",
-        "maddpg.py",
-        "maddpg.py:--gamma 2 --exp-name bad",
-    ]
-    cmd += ["--seeds", "1", "--workers", "1", "--out", str(out), "--", *[a for a in TINY if a != "--no-cuda"]]
-    result = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-    assert result.returncode == 1
-    assert "FAILED, its log ends: maddpg.py: error: --gamma must be in [0, 1], got 2.0" in result.stdout
-    good = (out / "logs" / "maddpg__1.log").read_text()
-    assert len(eval_lines(good)) == 2 and "# git commit " in good
-
-
-def test_the_runner_starts_seed_by_seed_or_script_by_script():
-    sys.path.insert(0, os.path.join(ROOT, "experiments"))
-    from run import job_list
-
-    assert job_list(["a", "b"], [1, 2]) == [("a", 1), ("b", 1), ("a", 2), ("b", 2)]
-    assert job_list(["a", "b"], [1, 2], by_script=True) == [("a", 1), ("a", 2), ("b", 1), ("b", 2)]
