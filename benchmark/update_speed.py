@@ -349,6 +349,13 @@ def page_faults():
     return resource.getrusage(resource.RUSAGE_THREAD).ru_minflt
 
 
+def update_args():
+    """The arguments every script's update() reads, with every mechanism on (seac_lambda 1, the help loss and its gate)."""
+    args = SimpleNamespace(gamma=0.95, tau=0.01, global_reward=False, policy_noise=0.2, noise_clip=0.5)
+    args.__dict__.update(eta=0.05, beta=2.0, no_selectivity=False, no_marl=False, seac_lambda=1.0, alpha_from_grad=False)
+    return args
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=200)
@@ -376,8 +383,7 @@ def main():
     global CLOCK
     CLOCK = (time.thread_time if cli.threads == 1 else time.process_time) if cli.clock == "cpu" else time.perf_counter
     torch.set_num_threads(cli.threads)
-    args = SimpleNamespace(gamma=0.95, tau=0.01, global_reward=False, policy_noise=0.2, noise_clip=0.5)
-    args.__dict__.update(eta=0.05, beta=2.0, no_selectivity=False, no_marl=False, seac_lambda=1.0, alpha_from_grad=False)
+    args = update_args()
     if cli.before is not None:
         return before_after(cli, args)
     if cli.floor:

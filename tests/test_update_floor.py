@@ -1,0 +1,80 @@
+"""benchmark/update_speed.py's floor (issue 29): the matrix products it records from one real update are the ones the
+update makes, as torch.profiler sees them, for every script and both kinds of update, and as derived by hand for
+maddpg.py. No timing is asserted (the benchmark prints the numbers)."""
+
+import importlib
+import re
+import sys
+from collections import Counter
+
+import pytest
+import torch
+from helpers import MODULES, ROOT, batch
+from torch.profiler import profile
+
+sys.path.insert(0, str(ROOT / "benchmark"))
+import update_speed  # noqa: E402
+
+N, B, OBS, ACT, HIDDEN = 3, 16, 5, 2, 64  # sizes that differ from each other, so a shape names its factors
+
+
+def recorded_products(name, update_actor):
+    """The products update_speed records from one update of kind update_actor, and the profiler's view of the next."""
+    torch.set_num_threads(1)
+    step = update_speed.ScriptUpdate(importlib.import_module(name), N, OBS, ACT, update_speed.update_args())
+    data = batch(N, B, OBS, ACT)
+    calls = [call for call in update_speed.record(step, data, update_actor) if call.name in update_speed.PRODUCTS]
+    with profile(record_shapes=True) as prof:
+        step.update(data, update_actor)
+    return calls, prof.events()
+
+
+def shapes(calls):
+    return Counter((call.name, tuple(t.shape for t in call.tensors())) for call in calls)
+
+
+@pytest.mark.parametrize("update_actor", [True, False], ids=["actor", "critic-only"])
+@pytest.mark.parametrize("name", MODULES)
+def test_recorded_products_are_the_ones_the_profiler_sees(name, update_actor):
+    calls, events = recorded_products(name, update_actor)
+    aten = [(e.name.removeprefix("aten::"), e.input_shapes) for e in events if e.name.startswith("aten::")]
+    profiled = Counter((op, tuple(tuple(s) for s in inputs if s)) for op, inputs in aten if op in update_speed.PRODUCTS)
+    assert shapes(calls) == profiled
+    other = {op for op, _ in aten if re.search("mm|mv|dot", op) and op not in update_speed.PRODUCTS}
+    assert not other, f"{name} makes products the floor does not count: {other}"
+
+
+def maddpg_products(update_actor):
+    """maddpg.py's products derived from its update by hand: n stacked layers (n, batch, in) @ (n, in, out), a bias
+    baddbmm'd in; critic fc1 as x W_x + b (baddbmm) plus a W_a (bmm); backward: a layer's input gradient
+    (g @ W^T) where its input needs one, its weight gradient (x^T @ g) where its weight does."""
+    n, b, o, a, h = N, B, OBS, ACT, HIDDEN
+
+    def forward(inp, out, bias=True):
+        return ("baddbmm", ((n, 1, out), (n, b, inp), (n, inp, out))) if bias else ("bmm", ((n, b, inp), (n, inp, out)))
+
+    def input_grad(inp, out):
+        return ("bmm", ((n, b, out), (n, out, inp)))
+
+    def weight_grad(inp, out):
+        return ("bmm", ((n, inp, b), (n, b, out)))
+
+    actor = [forward(o, h), forward(h, h), forward(h, a)]
+    critic = [forward(n * o, h), forward(n * a, h, bias=False), forward(h, h), forward(h, 1)]
+    products = []
+    if update_actor:  # eq. 3: the critics frozen, the gradient flows to the actors through the action part of fc1
+        products += actor + critic + [input_grad(h, 1), input_grad(h, h), input_grad(n * a, h)]
+        products += [input_grad(h, a), weight_grad(h, a), input_grad(h, h), weight_grad(h, h), weight_grad(o, h)]
+    products += actor + critic + critic  # target actors and critics, then the critics
+    products += [input_grad(h, 1), weight_grad(h, 1), input_grad(h, h), weight_grad(h, h)]
+    products += [weight_grad(n * a, h), weight_grad(n * o, h)]  # the inputs are data: no input gradient for fc1
+    return Counter(products)
+
+
+@pytest.mark.parametrize("update_actor", [True, False], ids=["actor", "critic-only"])
+def test_maddpg_products_are_the_hand_derived_ones(update_actor):
+    calls, _ = recorded_products("maddpg", update_actor)
+    expected = maddpg_products(update_actor)
+    assert shapes(calls) == expected
+    flop = sum(2 * count * a[0] * a[1] * a[2] * b[-1] for (_, (*_, a, b)), count in expected.items())
+    assert sum(call.flop() for call in calls) == flop  # 2 x batch x rows x inner x columns per product
