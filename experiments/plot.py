@@ -65,6 +65,17 @@ def load(folders):
     return runs, commits, scripts
 
 
+def records_without_logs(folders, names=None):
+    """Notes on the runs (of names, default all) whose record logs/NAME__SEED.json has lost its log: not drawn."""
+    paths = [path for folder in folders for path in sorted(glob.glob(os.path.join(folder, "logs", "*__*.json")))]
+    paths = [p for p in paths if names is None or os.path.basename(p).rsplit("__", 1)[0] in names]
+    return [
+        f"left out: {p.removesuffix('.json')}.log is missing (its record is there)"
+        for p in paths
+        if not os.path.exists(p.removesuffix(".json") + ".log")
+    ]
+
+
 RUN_CODE = (":(glob)*.py", "requirements.txt")  # what a run may execute: the top-level scripts, the env, the pins
 SHARED_CODE = ("flocking_env.py", "requirements.txt")  # what every script executes besides itself
 
@@ -347,6 +358,7 @@ def main():
     if not runs:
         raise SystemExit(f"no evaluation logs under {args.folders}")
     runs, left_out = complete_runs(runs)
+    left_out = records_without_logs(args.folders, args.names) + left_out
     note = check_commits({name: {s: commits[name][s] for s in runs[name]} for name in runs}, args.allow_mixed_commits, scripts)
     lines = final_table(runs, args.last, args.reps)
     if args.improvement_of is not None:

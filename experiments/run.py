@@ -2,101 +2,89 @@
 
     python experiments/run.py --scripts maddpg.py mh_maddpg.py --seeds 1 2 3 [--workers 2] [--out results] [-- extra args]
 
-Each run is `python SCRIPT --seed S --no-cuda [extra args]` in `OUT/`, so its TensorBoard logs land in `OUT/runs/` and
-its console output in `OUT/logs/SCRIPT-NAME__S.log`, whose first lines are the command and the git commit it ran at
-("+dirty" when the work tree had uncommitted changes). A script may carry its own flags after a colon, quoted:
-"mh_maddpg.py:--no-selectivity --exp-name mh_maddpg_no_selectivity". With --workers 2 each run gets one thread.
-A run that exits non-zero is reported with the last line of its log; the other runs go on, and the runner's own exit
-code is the largest of theirs. Runs start seed by seed (every script's seed 1 first); with --by-script, script by
-script (every seed of the first script first: what a study needs when a later setting is computed from an earlier one).
-Then `python experiments/plot.py OUT` draws the curves and prints the final-performance table.
+Each run is `python SCRIPT --seed S --no-cuda [its own flags] [extra args]` in OUT/, so its TensorBoard logs land in
+OUT/runs/ and its console output in OUT/logs/NAME__S.log (NAME: the script's --exp-name, else its file name without .py),
+whose first lines are the command and the git commit it ran at ("+dirty" when the work tree had uncommitted changes).
+A script may carry its own flags after a colon, quoted: "mh_maddpg.py:--no-selectivity --exp-name mh_maddpg_no_selectivity";
+everything after a lone `--` goes to every run (e.g. `-- --total-timesteps 100000`). The runs go through
+experiments/runner.py, as experiments/paper.py's do: a run that ends writes OUT/logs/NAME__S.json (command, exit code,
+wall time, git commit, start time), a rerun of the same command skips the runs that exited 0 with the same flags and
+redoes the others, a lock keeps two invocations on one OUT from running a run twice, and Ctrl-C stops the runs going. A
+run that exits non-zero is reported with its log's last line (a tyro error by its text) and the others go on; the exit
+code is then 1 (130 when interrupted). Runs start seed by seed (every script's seed 1 first); with --by-script, script
+by script (every seed of the first script first: what a study needs when a later setting is computed from an earlier
+one). Then `python experiments/plot.py OUT` draws the curves and prints the final-performance table.
 """
 
 import argparse
 import os
 import shlex
-import subprocess
 import sys
-import time
-from concurrent.futures import ThreadPoolExecutor
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from runner import ROOT, Job, make_logs, run_all
 
-
-def git_commit():
-    """The commit HEAD is at, with "+dirty" when tracked files have uncommitted changes ("unknown" outside git)."""
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True)
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True, text=True
-        )
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return commit.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+EPILOG = """extra args: everything after a lone -- is passed to every run's script, after its own flags, e.g.
+  python experiments/run.py --scripts maddpg.py --seeds 1 2 -- --total-timesteps 100000 --env-kwargs '{"n_agents": 8}'"""
 
 
-def run_logged(cmd, log_path, cwd, env, on_start=None):
-    """Run cmd in cwd with its output in log_path, whose first lines are the command and the git commit; on_start gets
-    the process id once it runs. Returns the exit code, the wall time in seconds and the commit."""
-    start, commit = time.time(), git_commit()
-    with open(log_path, "w") as log:
-        log.write(shlex.join(cmd) + "\n")
-        log.write(f"# git commit {commit}\n")
-        log.flush()
-        process = subprocess.Popen(cmd, cwd=cwd, stdout=log, stderr=subprocess.STDOUT, env=env)
-        if on_start is not None:
-            on_start(process.pid)
-        code = process.wait()
-    return code, time.time() - start, commit
+def parser():
+    p = argparse.ArgumentParser(
+        prog="run.py", description=__doc__, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--scripts", nargs="+", required=True, metavar="SCRIPT[:FLAGS]", help="the scripts to run (see above)")
+    p.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3], help="the seeds of every script (default: 1 2 3)")
+    p.add_argument("--workers", type=int, default=2, help="runs at a time (default: 2)")
+    p.add_argument("--out", default="results", help="the output folder: logs/, runs/ (default: results)")
+    p.add_argument("--threads", type=int, default=None, help="torch threads per run (default: cores / workers)")
+    p.add_argument("--by-script", action="store_true", help="start every seed of a script before the next script")
+    return p
 
 
-def last_line(log_path):
-    """The last non-blank line of a log ("(empty)" when it has none), which says why a run failed."""
-    with open(log_path) as log:
-        lines = [line.strip() for line in log if line.strip()]
-    return lines[-1] if lines else "(empty)"
+def make_jobs(args, extra):
+    """The runs, in the order they start; exits with one line on a bad script spec, seed or count."""
+    errors, specs = [], []
+    for spec in args.scripts:
+        script, _, own = spec.partition(":")
+        try:
+            flags = shlex.split(own)
+        except ValueError as err:  # an unclosed quote
+            errors.append(f"--scripts {spec!r}: {err}")
+            continue
+        name = next((flags[i + 1] for i, f in enumerate(flags[:-1]) if f == "--exp-name"), os.path.basename(script)[:-3])
+        if not (script.endswith(".py") and os.path.isfile(os.path.join(ROOT, script))):
+            known = ", ".join(f for f in sorted(os.listdir(ROOT)) if f.endswith(".py"))
+            errors.append(f"--scripts: no script {script} in {ROOT} (there: {known})")
+        elif "/" in name:
+            errors.append(f"--scripts {spec!r}: a run name has no /, got {name}")
+        elif name in [other for other, _, _ in specs]:
+            errors.append(f"--scripts: two runs named {name} (give one its own --exp-name)")
+        specs.append((name, script, flags))
+    if len(set(args.seeds)) != len(args.seeds) or not all(0 <= s < 2**31 for s in args.seeds):
+        errors.append(f"--seeds must differ and lie in [0, 2**31), got {' '.join(map(str, args.seeds))}")
+    if args.workers < 1 or (args.threads is not None and args.threads < 1):
+        errors.append(f"--workers and --threads must be positive, got {args.workers} and {args.threads}")
+    if errors:
+        raise SystemExit(f"run.py: error: {'; '.join(errors)}")
+    threads = str(args.threads or max(1, (os.cpu_count() or 1) // args.workers))
+    if args.by_script:
+        pairs = [(spec, seed) for spec in specs for seed in args.seeds]
+    else:
+        pairs = [(spec, seed) for seed in args.seeds for spec in specs]
+    jobs = []
+    for (name, script, flags), seed in pairs:
+        command = (sys.executable, os.path.join(ROOT, script), "--seed", str(seed), "--no-cuda", *flags, *extra)
+        jobs.append(Job(name, seed, command, (("OMP_NUM_THREADS", threads),)))
+    return jobs
 
 
-def launch(script_spec, seed, out, extra, threads):
-    script, _, own_flags = script_spec.partition(":")
-    flags = shlex.split(own_flags)
-    name = next((flags[i + 1] for i, f in enumerate(flags[:-1]) if f == "--exp-name"), script[: -len(".py")])
-    cmd = [sys.executable, os.path.join(ROOT, script), "--seed", str(seed), "--no-cuda", *flags, *extra]
-    log_path = os.path.join(out, "logs", f"{name}__{seed}.log")
-    code, wall, _ = run_logged(cmd, log_path, out, {**os.environ, "OMP_NUM_THREADS": str(threads)})
-    report = f"{name} seed {seed}: exit {code} after {wall:.0f} s -> {log_path}"
-    if code != 0:  # say why, and let the other runs go on
-        report += f"\n    FAILED, its log ends: {last_line(log_path)}"
-    print(report, flush=True)
-    return code
-
-
-def job_list(scripts, seeds, by_script=False):
-    """The (script, seed) pairs in the order they start."""
-    if by_script:
-        return [(s, seed) for s in scripts for seed in seeds]
-    return [(s, seed) for seed in seeds for s in scripts]
-
-
-def main():
-    argv = sys.argv[1:]
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
     extra = argv[argv.index("--") + 1 :] if "--" in argv else []
-    argv = argv[: argv.index("--")] if "--" in argv else argv
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scripts", nargs="+", required=True)
-    parser.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3])
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--out", default="results")
-    parser.add_argument("--threads", type=int, default=None, help="torch threads per run (default: cores / workers)")
-    parser.add_argument("--by-script", action="store_true", help="start every seed of a script before the next script")
-    args = parser.parse_args(argv)
-    os.makedirs(os.path.join(args.out, "logs"), exist_ok=True)
-    threads = args.threads or max(1, (os.cpu_count() or 1) // args.workers)
-    jobs = job_list(args.scripts, args.seeds, args.by_script)
-    with ThreadPoolExecutor(args.workers) as pool:
-        codes = list(pool.map(lambda job: launch(job[0], job[1], args.out, extra, threads), jobs))
-    sys.exit(max(codes))
+    args = parser().parse_args(argv[: argv.index("--")] if "--" in argv else argv)
+    jobs = make_jobs(args, extra)
+    make_logs(args.out, "run.py")
+    return run_all(jobs, args.out, args.workers)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
