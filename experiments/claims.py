@@ -17,6 +17,10 @@ otherwise; a margin part by the bootstrap 95% CI of the IQM gap: supported when 
 supported when below, inconclusive otherwise. A claim is supported when every part is, not supported when any part is
 not, inconclusive otherwise; "not judged" when a configuration it needs has no logs, fewer than MIN_SEEDS runs, or
 runs that end at another step than the others.
+
+Added after the matrix ran, as notes that change no verdict: an end of a CI of P(A > B) that lies within resampling
+noise of 1/2 is marked borderline (borderline_ends); a part whose runs all score the same says so (a tie at that
+value); a stability claim gets a line on how instability goes with learning (instability_note).
 """
 
 from dataclasses import dataclass
@@ -26,6 +30,7 @@ from plot import MIN_SEEDS, RETURN, SUCCESS, curves, final_scores, interval_esti
 from rliable import metrics
 
 MARGIN = 0.1  # "by a large margin", "largely superior": at least 10 points of final success rate between the IQMs
+BORDERLINE_REPS = 200_000  # resamples behind borderline_ends, a hundred times the CIs' 2,000
 SCORES = ("final", "auc", "early_auc", "gain", "instability", "margin")
 BOTH = (SUCCESS, RETURN)
 FIG2_BASELINES = ("maddpg", "maddpg_gr", "de_maddpg", "seac_maddpg")
@@ -125,6 +130,32 @@ def iqm_gap(a, b):
     return np.array([metrics.aggregate_iqm(a) - metrics.aggregate_iqm(b)])
 
 
+def resampled_improvement(a, b, reps):
+    """array (reps,): P(A > B) (a tie counting one half) of reps stratified bootstrap resamples of the scores a (seeds,)
+    and b (seeds,), each side's seeds drawn with replacement as rliable draws them, seeded; in numpy, since rliable
+    makes a scipy call per resample. A resample's P is its wins over pairs: count_a @ wins @ count_b / pairs, where
+    count_a says how often it drew each seed of a."""
+    a, b = np.round(a, 9), np.round(b, 9)  # as plot.probability_of_improvement
+    wins = (a[:, None] > b[None]) + 0.5 * (a[:, None] == b[None])  # (seeds of a, seeds of b)
+    rng = np.random.default_rng(0)
+    count_a = rng.multinomial(len(a), np.full(len(a), 1 / len(a)), size=reps)  # (reps, seeds of a)
+    count_b = rng.multinomial(len(b), np.full(len(b), 1 / len(b)), size=reps)  # (reps, seeds of b)
+    return np.einsum("ri,ij,rj->r", count_a, wins, count_b) / (len(a) * len(b))
+
+
+def borderline_ends(a, b, reps):
+    """The ends of the 95% CI of P(A > B) from reps resamples that another seed of its resamples could put on the other
+    side of 1/2, as text: an end whose share of BORDERLINE_REPS resamples beyond 1/2 (P <= 1/2 for the lower end, which
+    must lie above 1/2 for "better"; P >= 1/2 for the upper end) is within two standard errors of 2.5% at reps resamples
+    (the binomial error of that share, sqrt(share (1 - share) / reps))."""
+    p = resampled_improvement(a, b, BORDERLINE_REPS)
+    ends = []
+    for end, share, beyond in (("lower", (p <= 0.5).mean(), "<="), ("upper", (p >= 0.5).mean(), ">=")):
+        if abs(share - 0.025) <= 2 * np.sqrt(share * (1 - share) / reps):
+            ends.append(f"{end} end borderline: {share:.1%} of {BORDERLINE_REPS:,} resamples {beyond} 1/2")
+    return ends
+
+
 def judge_part(runs, part, last, reps):
     """(the measurement as text, "supported" / "not supported" / "inconclusive") of one part."""
     a, b = (scores(runs[name], part.score, part.column, last) for name in (part.a, part.b))
@@ -138,7 +169,9 @@ def judge_part(runs, part, last, reps):
     point, low, high = probability_of_improvement(a, b, reps)
     outcome = verdict(low, high, min(len(a), len(b)))
     judged = {"better": "supported", "worse": "not supported", "equal": "not supported"}.get(outcome, "inconclusive")
-    return f"P(A > B) = {point:.2f} [{low:.2f}, {high:.2f}]", judged
+    every = np.unique(np.round(np.concatenate([a, b]), 9))
+    notes = [f"every run {every[0]:.2f}: a tie"] if len(every) == 1 else borderline_ends(a, b, reps)
+    return "; ".join([f"P(A > B) = {point:.2f} [{low:.2f}, {high:.2f}]", *notes]), judged
 
 
 def judge_claim(verdicts):
@@ -163,6 +196,27 @@ def unjudgeable(runs, names):
     return None
 
 
+def instability_note(runs, names, last, labels):
+    """A line under a stability claim over the configurations names: over every run of runs, the Pearson r of a run's
+    return instability with its final success rate, then each configuration's medians of the two (None where a
+    success rate is NaN): where r is high, a configuration that fluctuates less may mainly learn less."""
+    score = lambda name, s, column: scores(runs[name], s, column, last)
+    instability = np.concatenate([score(name, "instability", RETURN) for name in runs])
+    success = np.concatenate([score(name, "final", SUCCESS) for name in runs])
+    if np.isnan(success).any():
+        return None
+    r = np.corrcoef(instability, success)[0, 1]
+    medians = ", ".join(
+        f"{labels.get(name, name)} {np.median(score(name, 'instability', RETURN)):.2f} "
+        f"({np.median(score(name, 'final', SUCCESS)):.2f})"
+        for name in names
+    )
+    return (
+        f"Return instability and learning: over all {len(success)} runs, a run's return instability correlates "
+        f"r = {r:.2f} with its final success rate; median return instability (final success rate): {medians}"
+    )
+
+
 def claims_report(runs, figures, last, reps, labels=None):
     """Markdown lines: for each claim of the figures, its verdict, then a table of its parts; labels: {figure: {name:
     legend label}} (default: the names)."""
@@ -182,6 +236,9 @@ def claims_report(runs, figures, last, reps, labels=None):
                 a, b = (names.get(name, name) for name in (part.a, part.b))
                 lines.append(f"| {a} > {b} | {part.score}, {column} | {measured} | {v} |")
             lines.append("")
+            if any(part.score == "instability" for part in parts):
+                note = instability_note(runs, dict.fromkeys(name for part in parts for name in (part.a, part.b)), last, names)
+                lines += [note, ""] if note else []
     return lines
 
 
