@@ -31,12 +31,14 @@ move only every k-th update (TD3's delay, the default 1 is MADDPG's every update
 """
 
 import json
+import math
 import os
 import pickle
 import random
 import sys
 import tempfile
 import time
+import warnings
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -54,9 +56,9 @@ import flocking_env
 @dataclass
 class Args:
     exp_name: str = os.path.basename(__file__)[: -len(".py")]
-    """the name of this experiment"""
+    """the name of this experiment (part of the run folder's name: no path separator)"""
     seed: int = 1
-    """seed of the experiment"""
+    """seed of the experiment, in [0, 2**31)"""
     torch_deterministic: bool = True
     """if toggled, `torch.backends.cudnn.deterministic=True`"""
     cuda: bool = True
@@ -68,7 +70,7 @@ class Args:
     wandb_entity: str | None = None
     """the entity (team) of wandb's project"""
     capture_video: bool = False
-    """whether to save a GIF of one evaluation episode at every evaluation (to `videos/{run_name}`)"""
+    """whether to save a GIF of one evaluation episode at every evaluation (to `videos/{run_name}`, printed)"""
     save_model: bool = False
     """whether to save the networks to `runs/{run_name}` at the end of training (or when a non-finite loss stops it)"""
     load_model: str | None = None
@@ -100,63 +102,94 @@ class Args:
     batch_size: int = 256
     """the batch size of samples from the replay memory"""
     exploration_noise: float = 0.1
-    """the scale of the Gaussian exploration noise (times half the action range)"""
+    """the scale of the Gaussian exploration noise (times half the action range), in [0, 1]: above 1 most actions would
+    be clipped to the bounds"""
     policy_noise: float = 0.2
     """the scale of policy noise (target policy smoothing)"""
     noise_clip: float = 0.5
     """noise clip parameter of the Target Policy Smoothing Regularization"""
     policy_frequency: int = 2
-    """the frequency (in updates) of training the actors and updating the targets; 1 = every update, as MADDPG"""
+    """the frequency (in updates) of training the actors and updating the targets; 1 = every update, as MADDPG (at most
+    the run's number of updates)"""
     learning_starts: int = 5_000
-    """timestep to start learning (uniform random actions before it)"""
+    """timestep to start learning (uniform random actions before it); it must leave at least one update"""
     global_reward: bool = False
     """not for DE: its global critic learns the team reward and its local critics the agents' own (refused)"""
     eval_frequency: int = 10_000
     """environment transitions between evaluations"""
     eval_episodes: int = 32
     """number of evaluation episodes (run in parallel, without exploration noise)"""
+    final_eval_episodes: int | None = None
+    """number of episodes of the evaluation after the last update (default: --eval-episodes)"""
 
 
 def check_args(args):
-    """Exit with a one-line message on a bad argument."""
+    """Exit with one line naming every bad argument ("; " between them), the first fault of each flag."""
+    errors = {}  # flag -> what is wrong with it
+
+    def refuse(name, reason):
+        errors.setdefault(name, f"--{name.replace('_', '-')} {reason}")
+
+    for name, value in vars(args).items():  # every float flag, a new one included
+        if isinstance(value, float) and not math.isfinite(value):
+            refuse(name, f"must be a finite number, got {value}")
     positive = ["batch_size", "buffer_size", "num_envs", "eval_frequency", "eval_episodes", "policy_frequency"]
     positive += ["actor_learning_rate", "critic_learning_rate"]
-    errors = [
-        f"--{name.replace('_', '-')} must be > 0, got {getattr(args, name)}"
-        for name in positive
-        if not getattr(args, name) > 0
-    ]
+    positive += [] if args.final_eval_episodes is None else ["final_eval_episodes"]
+    for name in positive:
+        if not getattr(args, name) > 0:
+            refuse(name, f"must be > 0, got {getattr(args, name)}")
+    if not 0 <= args.seed < 2**31:
+        refuse("seed", f"must be in [0, 2**31), got {args.seed}")
+    if not args.exp_name or "/" in args.exp_name or os.sep in args.exp_name:
+        refuse("exp_name", f"must be a name without a path separator (it names the run folder), got {args.exp_name!r}")
     if not args.eval_only and not args.total_timesteps >= args.num_envs:
-        errors.append(f"--total-timesteps must be >= --num-envs ({args.num_envs}), got {args.total_timesteps}")
+        refuse("total_timesteps", f"must be >= --num-envs ({args.num_envs}), got {args.total_timesteps}")
     if args.learning_starts < 0:
-        errors.append(f"--learning-starts must be >= 0, got {args.learning_starts}")
+        refuse("learning_starts", f"must be >= 0, got {args.learning_starts}")
+    if not args.eval_only and args.num_envs > 0 and args.total_timesteps >= args.num_envs:
+        first, last = args.learning_starts // args.num_envs + 1, args.total_timesteps // args.num_envs  # updating iterations
+        if last < first:
+            refuse("learning_starts", f"({args.learning_starts}) leaves no update in --total-timesteps {args.total_timesteps}")
+        elif args.policy_frequency > 0 and last // args.policy_frequency * args.policy_frequency < first:
+            updates = last - first + 1
+            refuse(
+                "policy_frequency", f"({args.policy_frequency}) falls on none of the {updates} updates: no actor would move"
+            )
     if args.batch_size > args.buffer_size:
-        errors.append(f"--batch-size ({args.batch_size}) must not exceed --buffer-size ({args.buffer_size})")
+        refuse("batch_size", f"({args.batch_size}) must not exceed --buffer-size ({args.buffer_size})")
     if not 0 <= args.gamma <= 1:
-        errors.append(f"--gamma must be in [0, 1], got {args.gamma}")
+        refuse("gamma", f"must be in [0, 1], got {args.gamma}")
     if not 0 < args.tau <= 1:
-        errors.append(f"--tau must be in (0, 1], got {args.tau}")
+        refuse("tau", f"must be in (0, 1], got {args.tau}")
     if args.global_reward:
-        errors.append("--global-reward is not for DE: its global critic already learns the team reward")
-    if args.exploration_noise < 0:
-        errors.append(f"--exploration-noise must be >= 0, got {args.exploration_noise}")
-    if args.policy_noise < 0 or args.noise_clip < 0:
-        errors.append(f"--policy-noise and --noise-clip must be >= 0, got {args.policy_noise}, {args.noise_clip}")
+        refuse("global_reward", "is not for DE: its global critic already learns the team reward")
+    if not 0 <= args.exploration_noise <= 1:
+        refuse("exploration_noise", f"must be in [0, 1] (times half the action range), got {args.exploration_noise}")
+    if not args.policy_noise >= 0:
+        refuse("policy_noise", f"must be >= 0, got {args.policy_noise}")
+    if not args.noise_clip >= 0:
+        refuse("noise_clip", f"must be >= 0, got {args.noise_clip}")
     if args.eval_only and args.load_model is None:
-        errors.append("--eval-only needs --load-model PATH")
-    if args.load_model is not None and not os.path.isfile(args.load_model):
-        errors.append(f"--load-model: no such file {args.load_model}")
+        refuse("eval_only", "needs --load-model PATH")
+    if args.load_model is not None and os.path.isdir(args.load_model):
+        refuse("load_model", f"{args.load_model} is a folder, not a model file")
+    elif args.load_model is not None and not os.path.isfile(args.load_model):
+        refuse("load_model", f"no such file {args.load_model}")
     try:
         env_kwargs = json.loads(args.env_kwargs)
     except json.JSONDecodeError as err:
-        env_kwargs = None
-        errors.append(f"--env-kwargs is not valid JSON ({err.msg}): {args.env_kwargs}")
-    if env_kwargs is not None and not isinstance(env_kwargs, dict):
-        errors.append(f"--env-kwargs must be a JSON dict, got {args.env_kwargs}")
+        env_kwargs = {}
+        refuse("env_kwargs", f"is not valid JSON ({err.msg}): {args.env_kwargs}")
+    if not isinstance(env_kwargs, dict):
+        env_kwargs = {}
+        refuse("env_kwargs", f"must be a JSON dict, got {args.env_kwargs}")
     if args.n_agents is not None and args.env_id != flocking_env.ENV_ID:
-        errors.append("--n-agents is for the flocking env; set other envs' agents in --env-kwargs")
+        refuse("n_agents", "is for the flocking env; set other envs' agents in --env-kwargs")
+    elif args.n_agents is not None and env_kwargs.get("n_agents", args.n_agents) != args.n_agents:
+        refuse("n_agents", f"({args.n_agents}) conflicts with --env-kwargs' n_agents ({env_kwargs['n_agents']}): give it once")
     if errors:
-        sys.exit(f"{os.path.basename(__file__)}: error: {errors[0]}")
+        sys.exit(f"{os.path.basename(__file__)}: error: {'; '.join(errors.values())}")
 
 
 def make_env(args, num_envs, seed, capture_video=False):
@@ -170,6 +203,48 @@ def make_env(args, num_envs, seed, capture_video=False):
     except (ValueError, TypeError) as err:
         sys.exit(f"{os.path.basename(__file__)}: error: {err}")
     return envs
+
+
+def check_memory(args, device):
+    """Exit with one line, before the buffer, the networks or the flocking envs exist, when the memory that the run's
+    sizes imply cannot fit this machine (flocking_env.machine_memory(); the GPU's too with --cuda). The estimate counts
+    what grows with the sizes: the replay buffer (torch.zeros touches every page), two critics (TD3's twins; one in
+    MADDPG, its room covers MH's expected actor) and the actors with targets, gradients and Adam's two moments, the
+    minibatch's joint critic inputs, and the flocking envs' pairwise (episodes, n, n) arrays."""
+    env_kwargs = json.loads(args.env_kwargs) | ({} if args.n_agents is None else {"n_agents": args.n_agents})
+    if args.env_id in (flocking_env.ENV_ID, "flocking_env"):  # sized without being built: its arrays grow as n^2
+        try:
+            config = flocking_env.FlockingConfig.from_kwargs(**env_kwargs)
+        except (ValueError, TypeError):
+            return  # make_env reports the bad env argument
+        n, obs_dim, act_dim = config.n_agents, config.obs_dim, 2
+    else:
+        envs = make_env(args, 1, args.seed)
+        n, obs_dim, act_dim = envs.n_agents, envs.obs_dim, envs.act_dim
+    final_episodes = args.eval_episodes if args.final_eval_episodes is None else args.final_eval_episodes
+    transitions = 0 if args.eval_only else min(args.buffer_size, args.total_timesteps)  # what the buffer can ever hold
+    critic = n * (n * (obs_dim + act_dim) * 64 + 64 * 64 + 64 + 129)  # per agent: fc1 to fc3 with biases
+    actor = n * (obs_dim * 64 + 64 * 64 + 64 * act_dim + 128 + act_dim)
+    parts = {  # bytes, float32
+        "replay buffer": 4 * transitions * n * (2 * obs_dim + act_dim + 2),
+        "networks": 4 * 5 * (2 * critic + actor),  # weights, targets, gradients, Adam's two moments
+        "minibatch": 4 * 4 * n * args.batch_size * n * (obs_dim + act_dim),  # observations, next ones, actions (x2)
+    }
+    episodes = args.num_envs + args.eval_episodes + final_episodes
+    env = 96 * episodes * n * n if args.env_id in (flocking_env.ENV_ID, "flocking_env") else 0  # about 96 bytes a pair
+    on_gpu = device.type == "cuda"
+    needs = {"memory": env + (0 if on_gpu else sum(parts.values())), "GPU memory": sum(parts.values()) if on_gpu else 0}
+    has = {"memory": flocking_env.machine_memory()}
+    has["GPU memory"] = torch.cuda.get_device_properties(device).total_memory if on_gpu else 0
+    gib = 2**30
+    for kind in needs:
+        if needs[kind] > has[kind]:
+            detail = ", ".join(f"{name} {size / gib:.1f} GiB" for name, size in parts.items())
+            sys.exit(
+                f"{os.path.basename(__file__)}: error: this run needs about {needs[kind] / gib:.1f} GiB of {kind} ({detail}, "
+                f"envs {env / gib:.1f} GiB; {n} agents, observations of {obs_dim}) but this machine has {has[kind] / gib:.1f}"
+                " GiB: lower --n-agents, --buffer-size, --batch-size or the episode counts"
+            )
 
 
 class StackedLinear(nn.Module):
@@ -416,6 +491,15 @@ def update(
     return logs
 
 
+def check_actions(actions):
+    """Raise FloatingPointError naming the first agent whose action (num_envs, n_agents, act_dim) is not finite: an
+    optimizer step on a finite loss can still leave non-finite weights (a huge learning rate); the env must not act."""
+    bad = ~np.isfinite(actions)
+    if bad.any():
+        agent = int(np.argwhere(bad)[0, 1])
+        raise FloatingPointError(f"non-finite actions of agent {agent} ({actions[:, agent][bad[:, agent]][0]})")
+
+
 def evaluate(actor, envs, device, seed, capture_video=False):
     """One episode in each of the envs' copies without exploration noise.
 
@@ -429,6 +513,7 @@ def evaluate(actor, envs, device, seed, capture_video=False):
     while not finished.all():
         with torch.no_grad():
             actions = actor(torch.as_tensor(obs, device=device).transpose(0, 1)).transpose(0, 1).cpu().numpy()
+        check_actions(actions)
         obs, _, _, _, infos = envs.step(actions)
         episode = infos["episode"]
         new = episode["done"] & ~finished
@@ -478,7 +563,9 @@ def load_checkpoint(path, networks, args, envs, device):
     if not head:
         fail("the file is empty")
     try:
-        checkpoint = torch.load(path, map_location=device, weights_only=True)
+        with warnings.catch_warnings():  # torch warns in two lines about a plain pickle's protocol: the refusal says it all
+            warnings.simplefilter("ignore", UserWarning)
+            checkpoint = torch.load(path, map_location=device, weights_only=True)
     except pickle.UnpicklingError as err:
         if "weights_only" in str(err) or "Weights only" in str(err):
             fail("it holds objects other than weights and plain values; refusing to unpickle them")
@@ -498,6 +585,20 @@ def load_checkpoint(path, networks, args, envs, device):
             network.load_state_dict(checkpoint[name])
     except (KeyError, RuntimeError) as err:
         fail(f"its weights do not fit this script's networks ({type(err).__name__}: {str(err).splitlines()[0]})")
+    for name, network in networks.items():
+        for key, tensor in network.state_dict().items():
+            if tensor.is_floating_point() and not torch.isfinite(tensor).all():
+                fail(f"damaged: {name} {key} holds NaN or inf")
+    try:
+        saved_kwargs = dict(json.loads(checkpoint["args"]["env_kwargs"]))
+    except (KeyError, TypeError, ValueError):  # a file without its args: nothing to compare
+        return
+    run_kwargs = json.loads(args.env_kwargs)
+    keys = sorted((saved_kwargs.keys() | run_kwargs.keys()) - {"n_agents"})  # the agents are in the signature
+    changed = [key for key in keys if saved_kwargs.get(key) != run_kwargs.get(key)]
+    if changed:  # evaluating a policy in another setting is legitimate: say so and go on
+        what = ", ".join(f"{key} {saved_kwargs.get(key, 'default')} -> {run_kwargs.get(key, 'default')}" for key in changed)
+        print(f"{os.path.basename(__file__)}: note: --load-model {path} was saved with other env kwargs: {what}")
 
 
 if __name__ == "__main__":
@@ -512,6 +613,7 @@ if __name__ == "__main__":
     torch.backends.cudnn.deterministic = args.torch_deterministic
 
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
+    check_memory(args, device)
 
     # env setup
     envs = make_env(args, args.num_envs, args.seed)
@@ -544,11 +646,15 @@ if __name__ == "__main__":
     actor_optimizer = optim.Adam(actor.parameters(), lr=args.actor_learning_rate, fused=True)
 
     if args.eval_only:
-        eval_return, eval_success, frames = evaluate(actor, eval_envs, device, eval_seed, args.capture_video)
+        try:
+            eval_return, eval_success, frames = evaluate(actor, eval_envs, device, eval_seed, args.capture_video)
+        except FloatingPointError as err:
+            sys.exit(f"{os.path.basename(__file__)}: error: --load-model {args.load_model}: its actors give {err}")
         print(f"eval_only: {args.eval_episodes} episodes, eval_return={eval_return:.2f}, eval_success_rate={eval_success:.2f}")
         if args.capture_video:
             os.makedirs(f"videos/{run_name}", exist_ok=True)
             flocking_env.save_video(frames, f"videos/{run_name}/eval.gif")
+            print(f"video saved to videos/{run_name}/eval.gif")
         sys.exit(0)
 
     if args.track:
@@ -569,45 +675,49 @@ if __name__ == "__main__":
     )
 
     model_path = f"runs/{run_name}/{args.exp_name}.cleanrl_model"
-    rb = ReplayBuffer(args.buffer_size, envs, device, args.seed)
+    rb = ReplayBuffer(min(args.buffer_size, args.total_timesteps), envs, device, args.seed)  # no room the run cannot fill
     action_low, action_high = envs.action_low, envs.action_high  # (n_agents, act_dim)
     start_time = time.time()
 
     # TRY NOT TO MODIFY: start the game
-    obs = envs.reset(seed=args.seed)
-    for iteration in range(1, args.total_timesteps // args.num_envs + 1):
-        global_step = iteration * args.num_envs  # environment transitions so far, this step's included
-        # ALGO LOGIC: put action logic here
-        if global_step <= args.learning_starts:
-            actions = np.random.uniform(action_low, action_high, (args.num_envs,) + action_low.shape)
-        else:
-            with torch.no_grad():
-                actions = actor(torch.as_tensor(obs, device=device).transpose(0, 1))
-                actions += torch.normal(0, actor.action_scale.expand_as(actions) * args.exploration_noise)
-                actions = actions.transpose(0, 1).cpu().numpy().clip(action_low, action_high)
+    learning_start = None  # (time, global_step) of the first update
+    try:
+        obs = envs.reset(seed=args.seed)
+        for iteration in range(1, args.total_timesteps // args.num_envs + 1):
+            global_step = iteration * args.num_envs  # environment transitions so far, this step's included
+            # ALGO LOGIC: put action logic here
+            if global_step <= args.learning_starts:
+                actions = np.random.uniform(action_low, action_high, (args.num_envs,) + action_low.shape)
+            else:
+                with torch.no_grad():
+                    actions = actor(torch.as_tensor(obs, device=device).transpose(0, 1))
+                    actions += torch.normal(0, actor.action_scale.expand_as(actions) * args.exploration_noise)
+                    actions = actions.transpose(0, 1).cpu().numpy().clip(action_low, action_high)
+                check_actions(actions)
 
-        # TRY NOT TO MODIFY: execute the game and log data.
-        next_obs, rewards, terminations, truncations, infos = envs.step(actions)
+            # TRY NOT TO MODIFY: execute the game and log data.
+            next_obs, rewards, terminations, truncations, infos = envs.step(actions)
 
-        # TRY NOT TO MODIFY: record rewards for plotting purposes
-        episode = infos["episode"]
-        for env_idx in np.flatnonzero(episode["done"]):
-            writer.add_scalar("charts/episodic_return", episode["return"][env_idx].mean(), global_step)
-            writer.add_scalar("charts/episodic_length", episode["length"][env_idx], global_step)
-            if envs.is_flocking:
-                writer.add_scalar("charts/success_rate", episode["success"][env_idx], global_step)
+            # TRY NOT TO MODIFY: record rewards for plotting purposes
+            episode = infos["episode"]
+            for env_idx in np.flatnonzero(episode["done"]):
+                writer.add_scalar("charts/episodic_return", episode["return"][env_idx].mean(), global_step)
+                writer.add_scalar("charts/episodic_length", episode["length"][env_idx], global_step)
+                if envs.is_flocking:
+                    writer.add_scalar("charts/success_rate", episode["success"][env_idx], global_step)
 
-        # TRY NOT TO MODIFY: save data to replay buffer; the final observation of a finished episode is its next_obs
-        rb.add(obs, infos["final_obs"], actions, rewards, terminations)
+            # TRY NOT TO MODIFY: save data to replay buffer; the final observation of a finished episode is its next_obs
+            rb.add(obs, infos["final_obs"], actions, rewards, terminations)
 
-        # TRY NOT TO MODIFY: CRUCIAL step easy to overlook
-        obs = next_obs
+            # TRY NOT TO MODIFY: CRUCIAL step easy to overlook
+            obs = next_obs
 
-        # ALGO LOGIC: training.
-        if global_step > args.learning_starts:
-            data = rb.sample(args.batch_size)
-            update_actor = iteration % args.policy_frequency == 0
-            try:
+            # ALGO LOGIC: training.
+            if global_step > args.learning_starts:
+                if global_step - args.num_envs <= args.learning_starts:  # the first update: the ETA's speed counts from here
+                    learning_start = (time.time(), global_step)
+                data = rb.sample(args.batch_size)
+                update_actor = iteration % args.policy_frequency == 0
                 logs = update(
                     data,
                     actor,
@@ -623,30 +733,52 @@ if __name__ == "__main__":
                     args,
                     update_actor,
                 )
-            except FloatingPointError as err:  # stop at once; the weights are still those of the last finite update
-                writer.close()
-                saved = ""
-                if args.save_model:
-                    save_checkpoint(model_path, networks, args, envs)
-                    saved = f", the last finite weights saved to {model_path}"
-                sys.exit(
-                    f"{os.path.basename(__file__)}: error: {err} at global_step {global_step}: stopped (logs flushed{saved})"
-                )
-            if iteration % 100 == 0:
-                for tag, value in logs.items():
-                    writer.add_scalar(tag, value.mean().item(), global_step)
-                writer.add_scalar("charts/SPS", int(global_step / (time.time() - start_time)), global_step)
+                if iteration % 100 == 0:
+                    for tag, value in logs.items():
+                        writer.add_scalar(tag, value.mean().item(), global_step)
+                    writer.add_scalar("charts/SPS", int(global_step / (time.time() - start_time)), global_step)
 
-        if global_step // args.eval_frequency > (global_step - args.num_envs) // args.eval_frequency:
-            eval_return, eval_success, frames = evaluate(actor, eval_envs, device, eval_seed, args.capture_video)
-            writer.add_scalar("eval/episodic_return", eval_return, global_step)
-            if envs.is_flocking:
-                writer.add_scalar("eval/success_rate", eval_success, global_step)
-            sps = int(global_step / (time.time() - start_time))
-            print(f"global_step={global_step}, SPS={sps}, eval_return={eval_return:.2f}, eval_success_rate={eval_success:.2f}")
-            if args.capture_video:
-                os.makedirs(f"videos/{run_name}", exist_ok=True)
-                flocking_env.save_video(frames, f"videos/{run_name}/eval_{global_step}.gif")
+            if global_step // args.eval_frequency > (global_step - args.num_envs) // args.eval_frequency:
+                eval_return, eval_success, frames = evaluate(actor, eval_envs, device, eval_seed, args.capture_video)
+                writer.add_scalar("eval/episodic_return", eval_return, global_step)
+                if envs.is_flocking:
+                    writer.add_scalar("eval/success_rate", eval_success, global_step)
+                sps = int(global_step / (time.time() - start_time))
+                print(
+                    f"global_step={global_step}, SPS={sps}, eval_return={eval_return:.2f}, "
+                    f"eval_success_rate={eval_success:.2f}"
+                )
+                if args.capture_video:
+                    os.makedirs(f"videos/{run_name}", exist_ok=True)
+                    flocking_env.save_video(frames, f"videos/{run_name}/eval_{global_step}.gif")
+                    print(f"video saved to videos/{run_name}/eval_{global_step}.gif")
+                if learning_start is not None and global_step > learning_start[1]:  # once, at the training speed so far
+                    speed = (global_step - learning_start[1]) / (time.time() - learning_start[0])
+                    left = (args.total_timesteps - global_step) / speed  # seconds
+                    when = f"{left / 60:.0f} min" if left < 3600 else f"{left / 3600:.1f} h ({left / 86400:.1f} days)"
+                    print(f"eta: {args.total_timesteps - global_step} transitions left at {speed:.0f}/s: about {when}")
+                    learning_start = None
+
+        # one more evaluation after the last update (a run shorter than --eval-frequency has no other)
+        final_episodes = args.eval_episodes if args.final_eval_episodes is None else args.final_eval_episodes
+        final_envs = eval_envs if final_episodes == args.eval_episodes else make_env(args, final_episodes, eval_seed)
+        eval_return, eval_success, _ = evaluate(actor, final_envs, device, eval_seed)
+        writer.add_scalar("eval/final_return", eval_return, global_step)
+        if envs.is_flocking:
+            writer.add_scalar("eval/final_success_rate", eval_success, global_step)
+        print(
+            f"final_eval: global_step={global_step}, episodes={final_episodes}, eval_return={eval_return:.2f}, "
+            f"eval_success_rate={eval_success:.2f}"
+        )
+    except FloatingPointError as err:  # stop at once: no non-finite number reaches the weights or the env
+        writer.close()
+        saved = ""
+        if args.save_model and all(torch.isfinite(p).all() for net in networks.values() for p in net.parameters()):
+            save_checkpoint(model_path, networks, args, envs)
+            saved = f", the weights (all finite) saved to {model_path}"
+        elif args.save_model:
+            saved = ", the weights are not finite: not saved"
+        sys.exit(f"{os.path.basename(__file__)}: error: {err} at global_step {global_step}: stopped (logs flushed{saved})")
 
     if args.save_model:
         save_checkpoint(model_path, networks, args, envs)

@@ -1,19 +1,18 @@
 """Bad files and bad numbers, for every algorithm script: --load-model on a damaged or foreign file exits with one
-line naming the file and the fault, --save-model writes atomically, and a non-finite loss stops the run at once with
-one line (step, agent, quantity) after flushing the logs, keeping the last finite weights."""
+line naming the file and the fault (NaN weights included), a model of other env kwargs loads with a one-line note,
+--save-model writes atomically, and a non-finite loss stops the run at once with one line (step, agent, quantity) after
+flushing the logs, keeping the last finite weights."""
 
 import io
 import json
 import os
-import subprocess
-import sys
+import pickle
 
 import pytest
 import torch
 import tyro
-from helpers import ROOT, SCRIPTS, Learner, batch, fake_envs
+from helpers import SCRIPTS, TINY, Learner, batch, eval_lines, fake_envs, run, run_main
 from test_maddpg import base_args
-from test_scripts import TINY, eval_lines, run
 
 
 def script_parts(script, argv=()):
@@ -39,6 +38,13 @@ def load_error(script, path, argv=()):
 
 class NotWeights:
     """Anything torch.load(weights_only=True) must refuse to unpickle."""
+
+
+class Payload:
+    """A pickle that would run code when loaded."""
+
+    def __reduce__(self):
+        return (print, ("this must never print",))
 
 
 @pytest.fixture(scope="module")
@@ -72,6 +78,37 @@ def test_load_model_refuses_bad_files_with_one_line(script, saved_models, tmp_pa
         else:
             path.write_bytes(content)
         assert reason in load_error(script, path), name
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_load_model_refuses_non_finite_weights(script, saved_models, tmp_path):
+    checkpoint = torch.load(saved_models[script])
+    for network, value in (("actor", float("nan")), ("qf1", float("inf"))):
+        damaged = {name: dict(part) for name, part in checkpoint.items()}
+        damaged[network]["fc1.weight"] = damaged[network]["fc1.weight"].clone()
+        damaged[network]["fc1.weight"][0, 0, 0] = value
+        path = tmp_path / f"{network}.cleanrl_model"
+        torch.save(damaged, path)
+        assert load_error(script, path).endswith(f": damaged: {network} fc1.weight holds NaN or inf")
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_a_plain_pickle_is_refused_in_one_line_without_torch_warnings(script, tmp_path, recwarn, capsys):
+    path = tmp_path / "payload.pkl"
+    path.write_bytes(pickle.dumps({"signature": {}, "actor": Payload()}))
+    assert "refusing to unpickle" in load_error(script, path)
+    assert not recwarn.list and capsys.readouterr() == ("", "")
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_a_model_of_other_env_kwargs_loads_with_a_note(script, saved_models, capsys):
+    module, args, envs, networks = script_parts(script, ["--env-kwargs", json.dumps({"max_speed": 2.0, "n_agents": 4})])
+    module.load_checkpoint(str(saved_models[script]), networks, args, envs, torch.device("cpu"))
+    note = f"{script}: note: --load-model {saved_models[script]} was saved with other env kwargs: max_speed default -> 2.0"
+    assert capsys.readouterr().out == note + "\n"
+    module, args, envs, networks = script_parts(script, ["--env-kwargs", json.dumps({"n_agents": 4})])
+    module.load_checkpoint(str(saved_models[script]), networks, args, envs, torch.device("cpu"))
+    assert capsys.readouterr().out == ""  # the same env: no note
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
@@ -148,16 +185,14 @@ def test_a_nan_reward_stops_the_update_before_any_step(module_name):
 
 @pytest.mark.parametrize("script", SCRIPTS)
 def test_a_nan_reward_stops_the_run_with_one_line(script, tmp_path):
-    env = {**os.environ, "PYTHONPATH": os.path.join(ROOT, "tests"), "OMP_NUM_THREADS": "1"}
     argv = [*TINY, "--env-id", "nan_reward_env", "--env-kwargs", json.dumps({"nan_after": 30}), "--save-model"]
-    result = subprocess.run(
-        [sys.executable, os.path.join(ROOT, script), *argv], cwd=tmp_path, capture_output=True, text=True, env=env, timeout=300
-    )
-    assert result.returncode == 1 and "Traceback" not in result.stderr, result.stderr
-    (line,) = result.stderr.strip().splitlines()
-    assert "non-finite losses/" in line and "at global_step" in line and "logs flushed" in line
+    result = run_main(script, argv, tmp_path)  # in-process: tests/ (nan_reward_env) is on the path
+    assert result.returncode == 1
+    (line,) = result.stderr.splitlines()
+    assert line.startswith(f"{script}: error: non-finite losses/")
+    assert "at global_step" in line and "logs flushed" in line
     assert "of agent" in line or "(shared by all agents)" in line  # de_*.py: the global critic's loss
-    assert eval_lines(result.stdout) == []  # NaN rewards from step 120 on: stopped at the first update, before step 300
+    assert eval_lines(result.stdout) == []  # NaN rewards from step 120 on: stopped at the first update
     (run_dir,) = (tmp_path / "runs").iterdir()
     assert any(name.startswith("events.out.tfevents") for name in os.listdir(run_dir))
     (model,) = run_dir.glob("*.cleanrl_model")
@@ -167,4 +202,3 @@ def test_a_nan_reward_stops_the_run_with_one_line(script, tmp_path):
     for name, state in saved.items():
         if isinstance(state, dict) and name not in ("signature", "args"):
             assert all(torch.isfinite(t).all() for t in state.values()), name
-
