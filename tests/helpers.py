@@ -1,9 +1,17 @@
 """Shared by the tests (and benchmark/update_speed.py): the algorithm scripts (discovered, so a new script is tested
-without being listed), a stand-in for the vec env, an agent-major minibatch, and every script's networks and
-optimizers built from its update() signature."""
+without being listed), a script run as a user runs it (through a subprocess, or its main block in-process), a stand-in
+for the vec env, an agent-major minibatch, and every script's networks and optimizers built from its update() signature."""
 
+import contextlib
 import copy
 import inspect
+import io
+import os
+import random
+import re
+import runpy
+import subprocess
+import sys
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -15,6 +23,71 @@ import maddpg
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPTS = sorted(p.name for p in ROOT.glob("*.py") if p.name != "flocking_env.py")  # every algorithm script
 MODULES = [s[: -len(".py")] for s in SCRIPTS]
+
+# A smoke run: two evaluations (at 300 and 600) with 400 updates between them
+TINY = [
+    "--total-timesteps",
+    "600",
+    "--learning-starts",
+    "200",
+    "--batch-size",
+    "64",
+    "--eval-frequency",
+    "300",
+    "--eval-episodes",
+    "4",
+    "--no-cuda",
+]
+
+
+def run(script, *args, cwd, timeout=300):
+    """`python script *args` in cwd, as a user runs it (one thread, wandb offline): a CompletedProcess."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "offline"}
+    return subprocess.run(
+        [sys.executable, str(ROOT / script), *args], cwd=cwd, capture_output=True, text=True, timeout=timeout, env=env
+    )
+
+
+def run_main(script, argv, cwd):
+    """script's main block run in this process as `python script *argv` runs it in cwd (torch on one thread, like
+    run()'s OMP_NUM_THREADS=1), without the seconds of imports a process pays: a CompletedProcess whose returncode
+    and stderr are what the process's would be for a sys.exit (a message: 1 and that line) and whose stdout is what
+    it printed. Any other exception propagates, as a traceback would. The working directory, sys.argv, sys.modules'
+    existing entries, torch's thread count and cuDNN flag, and the global random states are restored afterwards, so
+    runs in one pytest worker do not depend on each other's order."""
+    saved_cwd, saved_argv, saved_modules = os.getcwd(), sys.argv, dict(sys.modules)
+    saved_threads, saved_deterministic = torch.get_num_threads(), torch.backends.cudnn.deterministic
+    saved_random = random.getstate(), np.random.get_state(), torch.get_rng_state()
+    stdout, stderr, returncode = io.StringIO(), io.StringIO(), 0
+    try:
+        os.chdir(cwd)
+        sys.argv = [str(ROOT / script), *argv]
+        torch.set_num_threads(1)
+        with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+            try:
+                runpy.run_path(str(ROOT / script), run_name="__main__")
+            except SystemExit as exit_info:
+                if isinstance(exit_info.code, str):  # what the interpreter does with sys.exit("message")
+                    print(exit_info.code, file=sys.stderr)
+                    returncode = 1
+                else:
+                    returncode = exit_info.code or 0
+    finally:
+        os.chdir(saved_cwd)
+        sys.argv = saved_argv
+        sys.modules.update((name, module) for name, module in saved_modules.items() if sys.modules.get(name) is not module)
+        torch.set_num_threads(saved_threads)
+        torch.backends.cudnn.deterministic = saved_deterministic
+        random.setstate(saved_random[0])
+        np.random.set_state(saved_random[1])
+        torch.set_rng_state(saved_random[2])
+    return subprocess.CompletedProcess([script, *argv], returncode, stdout.getvalue(), stderr.getvalue())
+
+
+def eval_lines(stdout):
+    """The periodic evaluations a run printed: (global_step, eval_return, eval_success_rate) strings."""
+    return re.findall(r"global_step=(\d+), SPS=\d+, eval_return=(\S+), eval_success_rate=(\S+)", stdout)
+
 
 # update() arguments by name: the network class each learnable one is (the first one the script has), and what each
 # optimizer steps

@@ -6,6 +6,7 @@ from types import SimpleNamespace
 
 import pytest
 import torch
+import tyro
 from helpers import Learner, batch, fake_envs
 
 import maddpg
@@ -299,3 +300,35 @@ def test_alpha_from_grad_is_beta_times_batch_mean_norm_of_dq_da():
     torch.testing.assert_close(logs["mh/actor_loss"], logs["losses/actor_loss"] + logs["mh/alpha"] * logs["mh/help_loss"])
     assert (logs["mh/help_to_actor_grad_ratio"] <= 0.7 + 1e-5).all()
     assert not torch.allclose(expected, 0.7 * logs["losses/actor_loss"].abs())  # not eq. 7's |Q|
+
+
+@pytest.mark.parametrize("module", ["mh_maddpg", "mh_matd3"])
+@pytest.mark.parametrize("ablation", [["--no-selectivity"], ["--no-marl"], ["--beta", "0"]], ids=lambda a: a[0])
+def test_the_ablation_flags_change_what_the_update_computes(module, ablation):
+    """Each ablation as its command-line flag: parsed and checked as the script does, then one update on the same
+    networks and batch as one with the default arguments: the actors move differently, the critics alike, by the
+    flag's own rule."""
+    module = __import__(module)
+    envs = fake_envs()
+    data = batch(b=64)
+    learners, logs = [], []
+    for argv in ([], ablation):
+        args = tyro.cli(module.Args, args=["--no-cuda", *argv])
+        module.check_args(args)
+        learners.append(Learner(module, envs))
+        torch.manual_seed(0)  # the same smoothing noise (mh_matd3) in both updates
+        logs.append(learners[-1].update(data, args, update_actor=True))
+    default, ablated = logs
+    gates = default["mh/gate_open_fraction"]
+    assert torch.all(gates > 0) and torch.all(gates < 1)  # the default's gates open on some samples only
+    moved = [not torch.equal(p, q) for p, q in zip(learners[0]["actor"].parameters(), learners[1]["actor"].parameters())]
+    assert any(moved)
+    for p, q in zip(learners[0]["qf1"].parameters(), learners[1]["qf1"].parameters()):
+        torch.testing.assert_close(p, q)  # the critics step before the actors change anything they read
+    if ablation == ["--no-selectivity"]:
+        torch.testing.assert_close(ablated["mh/gate_open_fraction"], torch.ones(3))
+    elif ablation == ["--no-marl"]:
+        torch.testing.assert_close(ablated["mh/actor_loss"], ablated["mh/alpha"] * ablated["mh/help_loss"])
+    else:
+        torch.testing.assert_close(ablated["mh/alpha"], torch.zeros(3))
+        torch.testing.assert_close(ablated["mh/actor_loss"], ablated["losses/actor_loss"])

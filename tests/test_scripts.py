@@ -1,71 +1,80 @@
-"""Every algorithm script through a subprocess, as a user runs it: smoke runs on the flocking env and mpe2, saving and
-reloading a model, determinism, bad arguments, and a short run that must learn (beat the random policy)."""
+"""Every algorithm script as a user runs it: one subprocess smoke run on the flocking env (exit code, files written)
+compared with the same run made in-process (determinism), reloading its model, mpe2, bad arguments (one subprocess a
+script, the matrix in-process) and a short run that must learn (beat the random policy). Runs other than the
+subprocess ones go through helpers.run_main, the script's main block in this process, to skip the imports' seconds."""
 
+import functools
 import importlib
 import json
 import os
 import re
-import subprocess
-import sys
 
 import pytest
 import torch
 import tyro
-from helpers import SCRIPTS
+from helpers import SCRIPTS, TINY, eval_lines, run, run_main
 
 import flocking_env
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 MH_SCRIPTS = [s for s in SCRIPTS if s.startswith("mh_")]
 TD3_SCRIPTS = [s for s in SCRIPTS if s.endswith("matd3.py") or s.startswith("de_")]  # the scripts with TD3's noise
-TINY = [
-    "--total-timesteps",
-    "600",
-    "--learning-starts",
-    "200",
-    "--batch-size",
-    "64",
-    "--eval-frequency",
-    "300",
-    "--eval-episodes",
-    "4",
-    "--no-cuda",
-]
 
 
-def run(script, *args, cwd, timeout=300):
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "offline"}
-    return subprocess.run(
-        [sys.executable, os.path.join(ROOT, script), *args], cwd=cwd, capture_output=True, text=True, timeout=timeout, env=env
-    )
+def evaluations(stdout):
+    """Every evaluation line a run printed (the periodic ones and any other with an eval_return), without the
+    speed, which differs from run to run."""
+    return [re.sub(r"SPS=\d+, ", "", line) for line in stdout.splitlines() if "eval_return=" in line]
 
 
-def eval_lines(stdout):
-    return re.findall(r"global_step=(\d+), SPS=\d+, eval_return=(\S+), eval_success_rate=(\S+)", stdout)
+def one_line_error(result):
+    assert result.returncode == 1 and "Traceback" not in result.stderr, result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and "error" in result.stderr, result.stderr
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
-def test_smoke_flocking_save_and_reload(script, tmp_path):
-    result = run(script, *TINY, "--save-model", "--capture-video", cwd=tmp_path)
+def test_smoke_flocking_save_reload_and_same_seed_same_run(script, tmp_path):
+    """One run through a subprocess (its exit code, logs, GIFs and model) and the same run in-process: the same
+    evaluations and the same saved networks, bit for bit; then the saved model reloaded for evaluation only."""
+    argv = [*TINY, "--seed", "3", "--save-model", "--capture-video"]
+    (tmp_path / "process").mkdir()
+    (tmp_path / "in_process").mkdir()
+    result = run(script, *argv, cwd=tmp_path / "process")
     assert result.returncode == 0, result.stderr
     assert [int(step) for step, _, _ in eval_lines(result.stdout)] == [300, 600]
-    (run_dir,) = (tmp_path / "runs").iterdir()
-    assert any(name.startswith("events.out.tfevents") for name in os.listdir(run_dir))
-    model = run_dir / f"{script[:-3]}.cleanrl_model"
-    assert model.is_file() and len(list((tmp_path / "videos").rglob("*.gif"))) == 2
-    reloaded = run(script, "--eval-only", "--load-model", str(model), "--eval-episodes", "4", "--no-cuda", cwd=tmp_path)
+    same = run_main(script, argv, tmp_path / "in_process")
+    assert same.returncode == 0, same.stderr
+    assert evaluations(same.stdout) == evaluations(result.stdout) and len(evaluations(result.stdout)) >= 2
+    models = []
+    for folder in (tmp_path / "process", tmp_path / "in_process"):
+        (run_dir,) = (folder / "runs").iterdir()
+        assert any(name.startswith("events.out.tfevents") for name in os.listdir(run_dir))
+        assert len(list((folder / "videos").rglob("*.gif"))) == 2
+        models.append(run_dir / f"{script[:-3]}.cleanrl_model")
+        assert models[-1].is_file()
+    saved, saved_again = (torch.load(model) for model in models)
+    assert saved.keys() == saved_again.keys() and saved["signature"] == saved_again["signature"]
+    networks = [name for name, part in saved.items() if name not in ("signature", "args")]
+    assert "actor" in networks
+    for name in networks:
+        assert saved[name].keys() == saved_again[name].keys(), name
+        for key, tensor in saved[name].items():
+            assert torch.equal(tensor, saved_again[name][key]), (name, key)
+    model = str(models[0])
+    reload = ["--eval-only", "--load-model", model, "--eval-episodes", "4", "--seed", "3", "--no-cuda"]
+    reloaded = run_main(script, reload, tmp_path)  # the same evaluation episodes as the run's
     assert reloaded.returncode == 0, reloaded.stderr
     final_return = float(eval_lines(result.stdout)[-1][1])
-    (evaluated,) = re.findall(r"eval_return=(\S+),", reloaded.stdout)
+    (evaluated,) = re.findall(r"^eval_only: .*eval_return=(\S+),", reloaded.stdout, re.MULTILINE)
     assert float(evaluated) == pytest.approx(final_return, abs=0.01)  # same actors, same evaluation episodes
-    wrong = run(script, "--eval-only", "--load-model", str(model), "--n-agents", "3", "--no-cuda", cwd=tmp_path)
-    assert wrong.returncode != 0 and "Traceback" not in wrong.stderr
+    wrong = run_main(script, ["--eval-only", "--load-model", model, "--n-agents", "3", "--no-cuda"], tmp_path)
+    one_line_error(wrong)
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
 def test_smoke_mpe2(script, tmp_path):
     kwargs = json.dumps({"continuous_actions": True, "N": 3, "max_cycles": 25})
-    result = run(script, *TINY, "--env-id", "mpe2.simple_spread_v3", "--env-kwargs", kwargs, "--num-envs", "2", cwd=tmp_path)
+    argv = [*TINY, "--env-id", "mpe2.simple_spread_v3", "--env-kwargs", kwargs, "--num-envs", "2"]
+    result = run_main(script, argv, tmp_path)
     assert result.returncode == 0, result.stderr
     assert len(eval_lines(result.stdout)) == 2 and eval_lines(result.stdout)[-1][2] == "nan"
 
@@ -74,20 +83,6 @@ def test_wandb_tracking_offline(tmp_path):
     result = run("maddpg.py", *TINY, "--track", cwd=tmp_path)  # run() sets WANDB_MODE=offline
     assert result.returncode == 0, result.stderr
     assert list((tmp_path / "wandb").glob("offline-run-*"))
-
-
-@pytest.mark.parametrize("script", SCRIPTS)
-def test_same_seed_same_run(script, tmp_path):
-    outputs = []
-    for k in range(2):
-        (tmp_path / str(k)).mkdir()
-        result = run(script, *TINY, "--seed", "3", "--save-model", cwd=tmp_path / str(k))
-        assert result.returncode == 0, result.stderr
-        (model,) = (tmp_path / str(k)).rglob("*.cleanrl_model")
-        outputs.append((eval_lines(result.stdout), torch.load(model)["actor"]))
-    assert [line[1:] for line in outputs[0][0]] == [line[1:] for line in outputs[1][0]]
-    for name, tensor in outputs[0][1].items():
-        assert torch.equal(tensor, outputs[1][1][name]), name
 
 
 BAD_ARGS = [
@@ -126,11 +121,13 @@ def test_bad_arguments_exit_with_one_line(script, bad):
 
 @pytest.mark.parametrize("script", SCRIPTS)
 def test_bad_arguments_through_a_subprocess(script, tmp_path):
-    for bad in (["--env-kwargs", '{"no_such_kwarg": 1}'], ["--batch-size", "0"]):
-        result = run(script, *bad, "--no-cuda", cwd=tmp_path, timeout=60)
-        assert result.returncode == 1 and "Traceback" not in result.stderr
-        assert len(result.stderr.strip().splitlines()) == 1 and "error" in result.stderr
-        assert not (tmp_path / "runs").exists()
+    """What only a process shows, once a script: exit code 1 and the one line on stderr, no traceback, nothing written;
+    a bad argument caught by check_args does the same through the main block in-process."""
+    result = run(script, "--env-kwargs", '{"no_such_kwarg": 1}', "--no-cuda", cwd=tmp_path, timeout=60)
+    one_line_error(result)
+    assert result.stderr.startswith(f"{script}: error: ")
+    one_line_error(run_main(script, ["--batch-size", "0", "--no-cuda"], tmp_path))
+    assert not (tmp_path / "runs").exists()
 
 
 MH_BAD_ARGS = [
@@ -171,39 +168,47 @@ def test_de_refuses_global_reward(script):
     check_in_process(script, ["--global-reward"])
 
 
-@pytest.mark.parametrize("script", MH_SCRIPTS)
-@pytest.mark.parametrize("ablation", [["--no-selectivity"], ["--no-marl"], ["--beta", "0"]], ids=lambda a: a[0])
-def test_mutual_help_ablations_run(script, ablation, tmp_path):
-    result = run(script, *TINY, *ablation, cwd=tmp_path)
-    assert result.returncode == 0, result.stderr
-    assert len(eval_lines(result.stdout)) == 2
-
-
-# An easy setting: 2 agents, a large target close by, no gusts (about 20 s of training).
+# An easy setting: 2 agents, a large target close by, no gusts.
 EASY = {"target_distance_min": 1.0, "target_distance_max": 1.5, "accel_noise": 0.0, "target_radius": 0.6}
+# Each script's short run, by this rule (fixed before the test's pass or fail at these lengths was looked at): the
+# shortest total_timesteps, in steps of 1000, at which every one of seeds 1-5 reaches a success rate >= 0.5 at that
+# length and 1000 steps later, and >= 0.25 1000 steps earlier (measured on this EASY env, learning_starts 2000,
+# evaluated every 1000 steps). A script not listed runs the old 20000.
+LEARNING_STEPS = {
+    "de_maddpg.py": 20000,
+    "de_matd3.py": 20000,
+    "maddpg.py": 20000,
+    "matd3.py": 20000,
+    "mh_maddpg.py": 20000,
+    "mh_matd3.py": 20000,
+    "seac_maddpg.py": 20000,
+    "seac_matd3.py": 20000,
+}
+
+
+@functools.cache
+def random_return():
+    return flocking_env.evaluate_policy(flocking_env.random_policy, 32, n_agents=2, **EASY)["return"].mean()
+
+
+def short_run(script, cwd, *extra):
+    """The final evaluation (return, success rate) of script's short run on EASY with seed 1, made in-process."""
+    steps = LEARNING_STEPS.get(script, 20000)
+    argv = ["--n-agents", "2", "--env-kwargs", json.dumps(EASY), "--total-timesteps", str(steps)]
+    argv += ["--learning-starts", "2000", "--eval-frequency", str(steps), "--no-cuda", "--seed", "1", *extra]
+    result = run_main(script, argv, cwd)
+    assert result.returncode == 0, result.stderr
+    (step, final_return, final_success) = eval_lines(result.stdout)[-1]
+    assert int(step) == steps
+    return float(final_return), float(final_success)
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
 def test_short_run_learns(script, tmp_path):
-    args = [
-        "--n-agents",
-        "2",
-        "--env-kwargs",
-        json.dumps(EASY),
-        "--total-timesteps",
-        "20000",
-        "--learning-starts",
-        "2000",
-        "--eval-frequency",
-        "5000",
-        "--no-cuda",
-        "--seed",
-        "1",
-    ]
-    result = run(script, *args, cwd=tmp_path)
-    assert result.returncode == 0, result.stderr
-    final_return, final_success = (float(x) for x in eval_lines(result.stdout)[-1][1:])
-    baseline = flocking_env.evaluate_policy(flocking_env.random_policy, 32, n_agents=2, **EASY)["return"].mean()
+    """A run as short as still separates learned from random (LEARNING_STEPS); with the actors' learning rate at
+    1e-9, or update() skipped, every script fails this test."""
+    final_return, final_success = short_run(script, tmp_path)
+    baseline = random_return()
     # on the Markov env a random episode ends at its first failure (return about -0.6) and a success is worth about 5.5,
     # so 25% success is the binding bar; the return must beat random too
     assert final_return > baseline + 1, (final_return, baseline)
