@@ -1,17 +1,21 @@
-"""experiments/paper.py and experiments/plot.py without training: the 60-run matrix, resuming, the per-job lock, the
-Slurm array (submitit's debug and local executors), rliable's statistics against hand computations, plotting
-synthetic logs, and the refusal to mix git commits."""
+"""experiments/paper.py and experiments/plot.py without training: the 60-run matrix, its arguments, the Slurm array
+(submitit's debug and local executors), rliable's statistics against hand computations, plotting synthetic logs, the
+runs --plot leaves out and why, the cost table, and the refusal to mix git commits. The runner itself:
+tests/test_runner.py."""
 
 import json
 import os
+import shlex
 import subprocess
 import sys
-import textwrap
 
 import claims
 import numpy as np
 import paper
+import plot
 import pytest
+import runner
+import tb_summary
 import tyro
 from plot import (
     check_commits,
@@ -25,52 +29,35 @@ from plot import (
     verdict,
 )
 from rliable import metrics
+from test_runner import stand_in_jobs, times_run
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PAPER = os.path.join(ROOT, "experiments", "paper.py")
 PLOT = os.path.join(ROOT, "experiments", "plot.py")
-# a stand-in run: prints two evaluation lines, appends its pid to OUT/ran/NAME (cwd is OUT), and fails when told to
-STAND_IN = textwrap.dedent(
-    """
-    import os, sys, time
-    name, fail_flag, sleep = sys.argv[1], sys.argv[2], float(sys.argv[3])
-    os.makedirs("ran", exist_ok=True)
-    with open(os.path.join("ran", name), "a") as f:
-        f.write(f"{os.getpid()}\\n")
-    time.sleep(sleep)
-    print("global_step=300, SPS=10, eval_return=-1.00, eval_success_rate=0.00")
-    if os.path.exists(fail_flag):
-        sys.exit("stand-in: error: told to fail")
-    print("global_step=600, SPS=10, eval_return=1.00, eval_success_rate=0.50")
-    """
-)
-
-
-def stand_in_jobs(out, n, sleep=0.0):
-    """n paper.Job stand-ins named job0..; job K fails while OUT/fail_K exists."""
-    script = os.path.join(out, "stand_in.py")
-    with open(script, "w") as f:
-        f.write(STAND_IN)
-    return [paper.Job(f"job{k}", 1, (sys.executable, script, f"job{k}", f"fail_{k}", str(sleep)), ()) for k in range(n)]
-
-
-def times_run(out, name):
-    path = os.path.join(out, "ran", name)
-    return len(open(path).read().split()) if os.path.exists(path) else 0
-
-
-def start_runner(out, n, sleep, workers, setup=""):
-    """A separate process running paper.run_local on n stand-in jobs in out (after the statements in setup)."""
-    code = (
-        f"import sys, time; sys.path[:0] = [{os.path.join(ROOT, 'experiments')!r}, {os.path.join(ROOT, 'tests')!r}]\n"
-        f"import paper, run, test_paper\n{setup}"
-        f"sys.exit(paper.run_local(test_paper.stand_in_jobs({out!r}, {n}, sleep={sleep}), {out!r}, {workers}))"
-    )
-    return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
 
 
 def paper_cli(*argv, cwd=ROOT):
     return subprocess.run([sys.executable, PAPER, *argv], capture_output=True, text=True, timeout=120, cwd=cwd)
+
+
+def paper_main(*argv):
+    """paper.py's main in this process: what paper_cli runs, without a process's seconds of imports."""
+    return paper.main(tyro.cli(paper.Args, args=list(argv)))
+
+
+def refused(call, *argv):
+    """The one line call(*argv) exits with."""
+    with pytest.raises(SystemExit) as exited:
+        call(*argv)
+    message = str(exited.value.code)
+    assert "\n" not in message and exited.value.code not in (0, None), message
+    return message
+
+
+def plot_main(monkeypatch, *argv):
+    """plot.py's main in this process."""
+    monkeypatch.setattr(sys, "argv", ["plot.py", *map(str, argv)])
+    return plot.main()
 
 
 def test_the_dry_run_lists_60_distinct_commands_of_the_12_configurations():
@@ -121,226 +108,58 @@ def test_configs_picks_configurations_of_the_figures_in_its_order_within_each_se
 @pytest.mark.parametrize(
     "argv, message",
     [
-        (["--dry-run", "--figures", "fig2", "--configs", "matd3"], "paper.py: error: --configs: matd3 is not a configuration"),
-        (["--dry-run", "--configs"], "paper.py: error: --figures, --seeds and --configs need at least one value each"),
-        (["--plot", "--configs", "maddpg"], "paper.py: error: --configs picks runs to do; --plot draws whole figures"),
-        (["--dry-run", "--figures", "fig5"], "paper.py: error: --figures: unknown figure fig5 (known: fig2, fig3, fig4)"),
-        (["--dry-run", "--env-kwargs", "{bad"], "paper.py: error: --env-kwargs is not valid JSON"),
-        (["--dry-run", "--workers", "0"], "paper.py: error: --workers must be positive, got 0"),
-        (["--dry-run", "--start-within-h", "0"], "paper.py: error: --start-within-h must be positive, got 0.0"),
-        (["--plot", "--slurm"], "paper.py: error: --plot runs nothing: it goes without --dry-run and --slurm"),
-        (["--slurm"], "paper.py: error: --slurm: no sbatch on this machine's PATH"),
+        (["--dry-run", "--figures", "fig2", "--configs", "matd3"], "--configs: matd3 is not a configuration"),
+        (["--dry-run", "--configs"], "--figures, --seeds and --configs need at least one value each"),
+        (["--plot", "--configs", "maddpg"], "--configs picks runs to do; --plot draws whole figures"),
+        (["--dry-run", "--figures", "fig5"], "--figures: unknown figure fig5 (known: fig2, fig3, fig4)"),
+        (["--dry-run", "--env-kwargs", "{bad"], "--env-kwargs is not valid JSON"),
+        (["--dry-run", "--workers", "0"], "--workers must be positive, got 0"),
+        (["--dry-run", "--start-within-h", "0"], "--start-within-h must be positive, got 0.0"),
+        (["--plot", "--slurm"], "--plot runs nothing: it goes without --dry-run and --slurm"),
+        (["--slurm"], "--slurm: no sbatch on this machine's PATH"),
+        (["--dry-run", "--seeds", "1", "-1"], "--seeds must lie in [0, 2**31), got 1 -1"),
+        (["--dry-run", "--seeds", str(2**31)], "--seeds must lie in [0, 2**31), got 2147483648"),
+        (["--out", "a_file"], "--out a_file is a file, not a folder"),
+        (["--plot", "--out", "nowhere"], "--plot: no folder nowhere (--out: the folder of a matrix's logs/)"),
+        (["--workers", "0", "--seeds", "-1"], "--seeds must lie in [0, 2**31), got -1; --workers must be"),
     ],
 )
-def test_bad_arguments_exit_with_one_line(argv, message, tmp_path):
-    result = paper_cli(*argv, cwd=tmp_path)  # a bad check would run in tmp_path/results/paper, not in the repository
-    assert result.returncode != 0 and result.stderr.startswith(message) and result.stderr.count("\n") == 1, result.stderr
+def test_bad_arguments_are_refused_in_one_line(argv, message, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # a bad check would run in tmp_path/results/paper, not in the repository
+    (tmp_path / "a_file").write_text("")
+    message_given = refused(paper_main, *argv)
+    assert message_given.startswith("paper.py: error: ") and message in message_given
+    assert sorted(os.listdir(tmp_path)) == ["a_file"]
 
 
-def test_resume_skips_finished_runs_and_redoes_failed_and_interrupted_ones(tmp_path, capsys):
-    out = str(tmp_path)
-    os.makedirs(tmp_path / "logs")
-    jobs = stand_in_jobs(out, 3)
-    (tmp_path / "fail_1").touch()
-    assert paper.run_local(jobs, out, 2) == 1
-    printed = capsys.readouterr().out
-    assert "job1 seed 1: exit 1" in printed and "FAILED, its log ends: stand-in: error: told to fail" in printed
-    record = json.loads((tmp_path / "logs" / "job0__1.json").read_text())
-    assert record["exit_code"] == 0 and record["command"] == list(jobs[0].command) and record["wall_time_s"] >= 0
-    assert record["git_commit"] in (tmp_path / "logs" / "job0__1.log").read_text().splitlines()[1]
-    assert json.loads((tmp_path / "logs" / "job1__1.json").read_text())["exit_code"] == 1
-    # job 2 was interrupted: no record, and a lock left by a process that is gone
-    os.remove(tmp_path / "logs" / "job2__1.json")
-    dead = subprocess.Popen([sys.executable, "-c", "pass"])
-    dead.wait()
-    (tmp_path / "logs" / "job2__1.lock").write_text(f"v2 {paper.socket.gethostname()} {paper.boot_id()} {dead.pid}:12345")
-    (tmp_path / "fail_1").unlink()
-    assert paper.run_local(jobs, out, 2) == 0
-    assert [times_run(out, f"job{k}") for k in range(3)] == [1, 2, 2]
-    assert "done 3 / running 0 / left 0 (1 skipped)" in capsys.readouterr().out
-    assert not list((tmp_path / "logs").glob("*.lock"))
-
-
-def test_a_redone_run_replaces_the_tensorboard_folder_of_its_earlier_try(tmp_path):
-    out = str(tmp_path)
-    os.makedirs(tmp_path / "logs")
-    jobs = stand_in_jobs(out, 2)
-    kept = ["flocking_v0__job1__1__100", "flocking_v0__job0__11__100", "flocking_v0__job0_x__1__100", "notes"]
-    for name in ["flocking_v0__job0__1__100", "flocking_v0__job0__1__200", *kept]:
-        os.makedirs(tmp_path / "runs" / name)
-    (tmp_path / "logs" / "job1__1.json").write_text(json.dumps({"command": list(jobs[1].command), "exit_code": 0}))
-    assert paper.run_local(jobs, out, 1) == 0
-    assert [times_run(out, f"job{k}") for k in range(2)] == [1, 0]
-    assert sorted(os.listdir(tmp_path / "runs")) == sorted(kept)  # job0 seed 1's folders gone; a finished job's stays
-
-
-def dead_pid():
-    """The process id of a process that has ended."""
-    process = subprocess.Popen([sys.executable, "-c", "pass"])
-    process.wait()
-    return process.pid
-
-
-def test_a_live_lock_is_respected(tmp_path):
-    out = str(tmp_path)
-    os.makedirs(tmp_path / "logs")
-    (job,) = stand_in_jobs(out, 1)
-    lock = tmp_path / "logs" / "job0__1.lock"
-    lock.write_text(f"v2 {paper.socket.gethostname()} {paper.boot_id()} {paper.holder(os.getpid())}")
-    assert paper.run_job(job, out) == paper.Outcome("elsewhere")
-    lock.write_text(f"{paper.socket.gethostname()} {os.getpid()}")  # the format before 2026-12-15: by process id alone
-    assert paper.run_job(job, out) == paper.Outcome("elsewhere")
-    lock.write_text(f"v2 another-host x {os.getpid() + 10**7}:1")  # cannot be checked: live
-    assert paper.run_job(job, out) == paper.Outcome("elsewhere")
-    lock.write_text("")  # being written by its maker right now
-    assert paper.run_job(job, out) == paper.Outcome("elsewhere") and times_run(out, "job0") == 0
-
-
-@pytest.mark.parametrize(
-    "why",
-    [
-        "written before the last boot",
-        "its process id now belongs to another process",
-        "left empty long ago",
-        "garbled",
-        "of the older format, its process gone",
-    ],
-)
-def test_a_stale_lock_is_taken_over(why, tmp_path):
-    out = str(tmp_path)
-    os.makedirs(tmp_path / "logs")
-    (job,) = stand_in_jobs(out, 1)
-    host, me = paper.socket.gethostname(), paper.holder(os.getpid())  # a live process: only the lock's other facts say stale
-    text = {
-        "written before the last boot": f"v2 {host} another-boot-id {me}",
-        "its process id now belongs to another process": f"v2 {host} {paper.boot_id()} {os.getpid()}:1",
-        "left empty long ago": "",
-        "garbled": f"v2 {host} {paper.boot_id()} notapid",
-        "of the older format, its process gone": f"{host} {dead_pid()}",
-    }[why]
-    lock = tmp_path / "logs" / "job0__1.lock"
-    lock.write_text(text)
-    old = paper.time.time() - 2 * paper.LOCK_GRACE_S
-    os.utime(lock, (old, old))
-    assert paper.run_job(job, out).status == "done" and times_run(out, "job0") == 1
-    assert not lock.exists()
-
-
-def test_sigterm_stops_the_runs_going_and_starts_no_more_and_a_rerun_finishes(tmp_path):
-    out = str(tmp_path)
-    os.makedirs(tmp_path / "logs")
-    runner = start_runner(out, 4, sleep=60.0, workers=2)
-    deadline = paper.time.time() + 60
-    while times_run(out, "job0") + times_run(out, "job1") < 2 and paper.time.time() < deadline:
-        paper.time.sleep(0.1)
-    runner.terminate()  # SIGTERM to the runner alone: its runs must not go on without it
-    printed = runner.communicate(timeout=30)[0]
-    assert runner.returncode == 130, printed
-    assert "INTERRUPTED by signal 15" in printed and "interrupted: rerun the same command to resume" in printed
-    assert [times_run(out, f"job{k}") for k in range(4)] == [1, 1, 0, 0]  # none started after the signal
-    assert json.loads((tmp_path / "logs" / "job0__1.json").read_text())["exit_code"] == -15
-    assert not list((tmp_path / "logs").glob("*.lock"))
-    assert paper.run_local(stand_in_jobs(out, 4), out, 2) == 0  # the interrupted runs are redone, the others run
-    assert [times_run(out, f"job{k}") for k in range(4)] == [2, 2, 1, 1]
-
-
-def test_a_signal_while_runs_are_starting_stops_them_too(tmp_path):
-    """SIGTERM after the jobs took their locks but before their processes exist (run.git_commit made slow)."""
-    out = str(tmp_path)
-    os.makedirs(tmp_path / "logs")
-    slow_git = "commit = run.git_commit\nrun.git_commit = lambda: (time.sleep(2.0), commit())[1]\n"
-    runner = start_runner(out, 4, sleep=60.0, workers=2, setup=slow_git)
-    deadline = paper.time.time() + 60
-    while len(list((tmp_path / "logs").glob("*.lock"))) < 2 and paper.time.time() < deadline:
-        paper.time.sleep(0.05)
-    runner.terminate()  # both jobs hold their locks and wait on git: no run process exists yet
-    printed = runner.communicate(timeout=30)[0]  # well before the stand-ins' 60 s
-    assert runner.returncode == 130, printed
-    assert [json.loads((tmp_path / "logs" / f"job{k}__1.json").read_text())["exit_code"] for k in range(2)] == [-15, -15]
-    assert times_run(out, "job2") == times_run(out, "job3") == 0 and not list((tmp_path / "logs").glob("*.lock"))
-
-
-def test_start_within_h_lets_the_runs_going_finish_and_starts_no_more(tmp_path, capsys):
-    out = str(tmp_path)
-    os.makedirs(tmp_path / "logs")
-    jobs = stand_in_jobs(out, 4, sleep=1.0)
-    assert paper.run_local(jobs, out, 2, start_within_h=0.3 / 3600) == 0  # the first two start at once, then 0.3 s pass
-    assert [times_run(out, f"job{k}") for k in range(4)] == [1, 1, 0, 0]
-    printed = capsys.readouterr().out
-    assert "(2 postponed)" in printed and "2 runs not started: --start-within-h" in printed
-    assert json.loads((tmp_path / "logs" / "job1__1.json").read_text())["exit_code"] == 0  # finished, not cut short
-    assert paper.run_local(jobs, out, 2) == 0
-    assert [times_run(out, f"job{k}") for k in range(4)] == [1, 1, 1, 1]
-
-
-def test_the_eta_sums_each_left_runs_configuration_mean_wall_time_from_every_record(tmp_path):
-    os.makedirs(tmp_path / "logs")
-    a1, a2, b1 = (
-        paper.Job(name, seed, ("python", "x.py", name, str(seed)), ()) for name, seed in (("a", 1), ("a", 2), ("b", 1))
-    )
-    records = {"a__1": (a1, 0, 7000.0), "a__9": (None, 0, 5000.0), "b__7": (None, 1, 99999.0)}  # a failed run counts not
-    for stem, (job, code, wall) in records.items():
-        command = list(job.command) if job else ["python", "x.py"]
-        (tmp_path / "logs" / f"{stem}.json").write_text(
-            json.dumps({"command": command, "exit_code": code, "wall_time_s": wall})
-        )
-    progress = paper.Progress([a1, a2, b1], 2, str(tmp_path))
-    # left: a2 and b1 (a1 finished before); a's mean is 6000 s, b has none so gets the mean of all, 6000 s; 2 workers
-    assert progress.line() == "done 0 / running 0 / left 3, ETA 1h40m"
-    progress.start()
-    progress.end(a2, paper.Outcome("done", 0, 1000.0), "log")  # a's mean is 4333 s now, b's estimate 4333 s too
-    assert progress.line() == "done 1 / running 0 / left 2, ETA 1h12m"  # one run left: its own length, not half
-
-
-def test_an_error_of_the_runner_on_one_job_is_reported_and_the_others_go_on(tmp_path, capsys, monkeypatch):
-    out = str(tmp_path)
-    os.makedirs(tmp_path / "logs")
-    jobs = stand_in_jobs(out, 3)
-    run_job = paper.run_job
-
-    def failing(job, out):
-        if job.name == "job1":
-            raise OSError("No space left on device")
-        return run_job(job, out)
-
-    monkeypatch.setattr(paper, "run_job", failing)
-    assert paper.run_local(jobs, out, 2) == 1
-    printed = capsys.readouterr().out
-    assert "job1 seed 1: ERROR in paper.py itself: OSError: No space left on device" in printed
-    assert "(1 error)" in printed and [times_run(out, f"job{k}") for k in range(3)] == [1, 0, 1]
-
-
-def test_two_invocations_never_run_the_same_job_twice(tmp_path):
-    out = str(tmp_path)
-    os.makedirs(tmp_path / "logs")
-    invocations = [start_runner(out, 8, sleep=1.0, workers=3) for _ in range(2)]
-    outputs = [p.communicate(timeout=120)[0] for p in invocations]
-    assert [p.returncode for p in invocations] == [0, 0], outputs
-    assert [times_run(out, f"job{k}") for k in range(8)] == [1] * 8
-    assert all(json.loads((tmp_path / "logs" / f"job{k}__1.json").read_text())["exit_code"] == 0 for k in range(8))
+def test_a_bad_argument_exits_with_code_1_and_one_line_and_a_dry_run_into_a_closed_pipe_quietly(tmp_path):
+    result = paper_cli("--workers", "0", cwd=tmp_path)
+    assert result.returncode == 1 and result.stderr == "paper.py: error: --workers must be positive, got 0\n"
+    dry_run = subprocess.Popen([sys.executable, PAPER, "--dry-run"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    dry_run.stdout.close()  # as `paper.py --dry-run | head` once head has its lines
+    assert dry_run.wait(timeout=60) == 0 and dry_run.stderr.read() == b""
 
 
 def test_slurm_builds_a_60_task_array(tmp_path, monkeypatch):
     ran = []
-    monkeypatch.setattr(paper, "run_job", lambda job, out: ran.append((job.name, job.seed)) or paper.Outcome("done", 0))
+    monkeypatch.setattr(paper, "run_job", lambda job, out: ran.append((job.name, job.seed)) or runner.Outcome("done", 0))
     args = tyro.cli(paper.Args, args=[])
     submitted = paper.submit_slurm(paper.make_jobs(args), str(tmp_path), args, cluster="debug")
     assert len(submitted) == 60
-    assert all(job.result() == paper.Outcome("done", 0) for job in submitted)
+    assert all(job.result() == runner.Outcome("done", 0) for job in submitted)
     assert sorted(ran) == sorted((name, seed) for name in paper.CONFIGS for seed in range(1, 6))
 
 
 def test_slurm_tasks_run_jobs_in_their_own_processes_and_skip_finished_ones(tmp_path):
     out = str(tmp_path)
-    os.makedirs(tmp_path / "logs")
     jobs = stand_in_jobs(out, 3)
-    paper.run_local(jobs[:1], out, 1)  # finished before: not submitted
+    runner.run_all(jobs[:1], out, 1)  # finished before: not submitted
     args = tyro.cli(paper.Args, args=[])
     submitted = paper.submit_slurm(jobs, out, args, cluster="local")
     assert len(submitted) == 2
     assert [job.result().exit_code for job in submitted] == [0, 0]
     assert len({job.paths.folder for job in submitted}) == 2  # one log folder per task
-    assert [times_run(out, f"job{k}") for k in range(3)] == [1, 1, 1]
+    assert times_run(out, 3) == [1, 1, 1] and all(runner.unfinished(out, job) is None for job in jobs)
 
 
 def test_rliable_statistics_agree_with_a_hand_computation():
@@ -391,28 +210,23 @@ def synthetic_runs(folder, names, seeds=(1, 2, 3), commit="a" * 40):
             write_log(folder, name, seed, commit, success, -10 + 20 * success)
 
 
-def test_paper_plot_draws_each_figure_from_synthetic_logs(tmp_path):
+def test_paper_plot_draws_each_figure_from_synthetic_logs(tmp_path, capsys):
     synthetic_runs(tmp_path, paper.FIGURES["fig3"][1])
     finish(tmp_path, paper.FIGURES["fig3"][1])
     figures = tmp_path / "figures"
-    result = paper_cli("--plot", "--figures", "fig3", "--out", str(tmp_path), "--figures-dir", str(figures), "--reps", "100")
-    assert result.returncode == 0, result.stderr
-    assert (figures / "paper_fig3.png").stat().st_size > 10_000
-    assert "| mh_maddpg_no_marl | 3 |" in result.stdout and "| P(mh_maddpg > baseline) |" in result.stdout
-    assert "git commit aaaaaaaaaaaa (12 runs)" in result.stdout
-    partial = paper_cli("--plot", "--figures", "fig2", "--out", str(tmp_path), "--figures-dir", str(figures), "--reps", "50")
-    assert partial.returncode == 0 and "missing: maddpg_gr, de_maddpg, seac_maddpg" in partial.stdout, partial.stderr
-    missing = paper_cli("--plot", "--figures", "fig4", "--out", str(tmp_path), "--figures-dir", str(figures))
-    assert missing.returncode != 0 and missing.stderr.startswith("paper.py: error: no finished run of fig4's mh_matd3 under")
-    assert "Traceback" not in missing.stderr
-    # a matrix under way: the figures with runs are drawn, the others said to be not drawn yet, the claims and cost follow
     flags = ["--out", str(tmp_path), "--figures-dir", str(figures), "--reps", "50"]
-    under_way = paper_cli("--plot", "--figures", "fig3", "fig4", *flags)
-    assert under_way.returncode == 0, under_way.stderr
+    # a matrix under way: the figures with runs are drawn, the others said to be not drawn yet, the claims and cost follow
+    paper_main("--plot", "--figures", "fig3", "fig4", *flags)
+    printed = capsys.readouterr().out
+    assert (figures / "paper_fig3.png").stat().st_size > 10_000 and not (figures / "paper_fig4.png").exists()
+    assert "| mh_maddpg_no_marl | 3 |" in printed and "| P(mh_maddpg > baseline) |" in printed
+    assert "git commit aaaaaaaaaaaa (12 runs)" in printed and "## What the finished runs cost" in printed
     not_drawn = "not drawn yet: no finished run of mh_matd3 (missing: mh_matd3, matd3, matd3_gr, de_matd3, seac_matd3)"
-    assert not_drawn in under_way.stdout
-    assert "| mh_maddpg_no_marl | 3 |" in under_way.stdout and "## What the finished runs cost" in under_way.stdout
-    assert not (figures / "paper_fig4.png").exists()
+    assert not_drawn in printed
+    paper_main("--plot", "--figures", "fig2", *flags)
+    assert "missing: maddpg_gr, de_maddpg, seac_maddpg" in capsys.readouterr().out
+    message = refused(paper_main, "--plot", "--figures", "fig4", *flags)
+    assert message.startswith("paper.py: error: no finished run of fig4's mh_matd3 under")
 
 
 def test_plot_cli_keeps_its_flags_and_adds_the_improvement_table(tmp_path):
@@ -456,21 +270,25 @@ def test_improvement_over_a_reference_is_each_setting_against_it(tmp_path):
         improvement_table(runs, "nope", 1, 10, over=True)
 
 
-def test_mixing_commits_is_refused_unless_allowed(tmp_path):
+def test_mixing_commits_is_refused_unless_allowed(tmp_path, capsys, monkeypatch):
     synthetic_runs(tmp_path, ["maddpg"], commit="a" * 40)
     synthetic_runs(tmp_path, ["mh_maddpg"], commit="b" * 40)
-    argv = [sys.executable, PLOT, str(tmp_path), "--out", str(tmp_path / "c.png"), "--reps", "50"]
-    refused = subprocess.run(argv, capture_output=True, text=True, timeout=120)
-    assert refused.returncode != 0 and refused.stderr.count("\n") == 1
-    assert refused.stderr.startswith("plot.py: error: the logs record 2 git commits: aaaaaaaaaaaa (3 runs), bbbbbbbbbbbb (3")
-    allowed = subprocess.run([*argv, "--allow-mixed-commits"], capture_output=True, text=True, timeout=120)
-    assert allowed.returncode == 0, allowed.stderr
+    argv = [tmp_path, "--out", tmp_path / "c.png", "--reps", "50"]
+    message = refused(plot_main, monkeypatch, *argv)
+    assert message.startswith("plot.py: error: the logs record 2 git commits: aaaaaaaaaaaa (3 runs), bbbbbbbbbbbb (3")
+    plot_main(monkeypatch, *argv, "--allow-mixed-commits")
+    assert "| mh_maddpg | 3 |" in capsys.readouterr().out
     # "+dirty" counts as its base commit, and the note says how many runs were dirty
     note = check_commits({"m": {1: "c" * 40, 2: "c" * 40 + "+dirty"}}, allow_mixed=False)
     assert note == "git commit cccccccccccc (2 runs), 1 of them with uncommitted changes (+dirty)"
 
 
-def test_tb_summary_window_is_the_median_pooled_over_runs(tmp_path):
+def tb_summary_main(monkeypatch, *argv):
+    monkeypatch.setattr(sys, "argv", ["tb_summary.py", *map(str, argv)])
+    return tb_summary.main()
+
+
+def test_tb_summary_window_is_the_median_pooled_over_runs(tmp_path, capsys, monkeypatch):
     """The study's rules read one number off the logs: the median of a tag over a window of steps, pooled over runs."""
     from torch.utils.tensorboard import SummaryWriter
 
@@ -479,34 +297,23 @@ def test_tb_summary_window_is_the_median_pooled_over_runs(tmp_path):
         with SummaryWriter(tmp_path / name) as writer:
             for k, v in enumerate(series):
                 writer.add_scalar("mh/median_gap", v, 100 * k)
-    script = os.path.join(ROOT, "experiments", "tb_summary.py")
-    run = lambda *a: subprocess.run([sys.executable, script, *a], capture_output=True, text=True, timeout=60)  # noqa: E731
-    result = run(str(tmp_path / "run_*"), "--tags", "mh/median_gap", "--window", "100", "200")
-    assert result.returncode == 0 and "median 3 over 4 values at steps 100..200" in result.stdout  # of 1, 2, 4, 5
-    missing = run(str(tmp_path / "run_*"), "--tags", "mh/alpha", "--window", "100", "200")
-    assert (
-        missing.returncode == 1
-        and missing.stderr.strip() == "tb_summary.py: error: no mh/alpha logged at steps 100..200 in those runs"
-    )
+    tb_summary_main(monkeypatch, tmp_path / "run_*", "--tags", "mh/median_gap", "--window", "100", "200")
+    assert "median 3 over 4 values at steps 100..200" in capsys.readouterr().out  # of 1, 2, 4, 5
+    message = refused(tb_summary_main, monkeypatch, tmp_path / "run_*", "--tags", "mh/alpha", "--window", "100", "200")
+    assert message == "tb_summary.py: error: no mh/alpha logged at steps 100..200 in those runs"
 
 
-def test_tb_summary_reads_only_the_newest_folder_of_a_redone_run(tmp_path):
+def test_tb_summary_reads_only_the_newest_folder_of_a_redone_run(tmp_path, capsys, monkeypatch):
     from torch.utils.tensorboard import SummaryWriter
 
     values = {"flocking_v0__mh__1__100": [7.0], "flocking_v0__mh__1__200": [1.0], "flocking_v0__mh__2__150": [3.0]}
     for name, series in values.items():  # seed 1 was interrupted at time 100 and redone at 200
         with SummaryWriter(tmp_path / name) as writer:
             writer.add_scalar("mh/alpha", series[0], 100)
-    script = os.path.join(ROOT, "experiments", "tb_summary.py")
-    result = subprocess.run(
-        [sys.executable, script, str(tmp_path / "*__mh__*"), "--tags", "mh/alpha", "--window", "0", "200"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert result.returncode == 0, result.stderr
-    assert "median 2 over 2 values" in result.stdout  # of 1 and 3: the interrupted run's 7 is left out
-    assert "left out, an older folder of the same run" in result.stdout and "flocking_v0__mh__1__100" in result.stdout
+    tb_summary_main(monkeypatch, tmp_path / "*__mh__*", "--tags", "mh/alpha", "--window", "0", "200")
+    printed = capsys.readouterr().out
+    assert "median 2 over 2 values" in printed  # of 1 and 3: the interrupted run's 7 is left out
+    assert "left out, an older folder of the same run" in printed and "flocking_v0__mh__1__100" in printed
 
 
 def test_commits_that_differ_only_outside_the_run_code_are_the_same_code(tmp_path):
@@ -564,7 +371,7 @@ def test_plot_reads_the_script_each_run_ran_from_its_command(tmp_path):
 
 
 def test_the_matrix_runs_on_the_paper_difficulty_preset_by_default():
-    lines = paper_cli("--dry-run", "--figures", "fig2").stdout.splitlines()
+    lines = [shlex.join(job.command) for job in paper.make_jobs(tyro.cli(paper.Args, args=["--figures", "fig2"]))]
     assert lines and all(line.endswith('--env-kwargs \'{"n_agents": 8, "sensing_radius": 0.6}\'') for line in lines)
     assert json.loads(paper.PAPER_DIFFICULTY) == {"n_agents": 8, "sensing_radius": 0.6}
 
@@ -654,59 +461,66 @@ def test_every_claim_compares_configurations_of_its_own_figure():
     assert sum(len(claim_list) for claim_list in claims.CLAIMS.values()) == 12
 
 
-def test_paper_plot_prints_each_claim_with_its_verdict(tmp_path):
+def test_paper_plot_prints_each_claim_with_its_verdict(tmp_path, capsys):
     synthetic_runs(tmp_path, paper.FIGURES["fig3"][1])  # later names learn more: MH-MADDPG is the worst of them
     finish(tmp_path, paper.FIGURES["fig3"][1])
     argv = ["--plot", "--out", str(tmp_path), "--figures-dir", str(tmp_path / "figures"), "--reps", "100"]
-    result = paper_cli(*argv, "--figures", "fig3")
-    assert result.returncode == 0, result.stderr
-    assert '**fig3: "MH-MADDPG is largely superior to the three ablations throughout training": not supported**' in (
-        result.stdout
-    )
-    assert "| MH-MADDPG > no MARL | final, return | P(A > B) = 0.00 [0.00, 0.00] | not supported |" in result.stdout
-    assert "| no help (MADDPG) > no MARL | gain, success | P(A > B) = 0.00 [0.00, 0.00] | not supported |" in result.stdout
-    partial = paper_cli(*argv, "--figures", "fig2")
-    assert partial.returncode == 0, partial.stderr
-    assert '**fig2: "MADDPG-GR results in poor performance": not judged** (no logs of maddpg_gr)' in partial.stdout
+    paper_main(*argv, "--figures", "fig3")
+    printed = capsys.readouterr().out
+    assert '**fig3: "MH-MADDPG is largely superior to the three ablations throughout training": not supported**' in printed
+    assert "| MH-MADDPG > no MARL | final, return | P(A > B) = 0.00 [0.00, 0.00] | not supported |" in printed
+    assert "| no help (MADDPG) > no MARL | gain, success | P(A > B) = 0.00 [0.00, 0.00] | not supported |" in printed
+    paper_main(*argv, "--figures", "fig2")
+    assert '**fig2: "MADDPG-GR results in poor performance": not judged** (no logs of maddpg_gr)' in capsys.readouterr().out
 
 
 def test_a_run_tracked_on_wandb_is_finished_for_an_invocation_without_track_and_back(tmp_path):
-    os.makedirs(tmp_path / "logs")
     tracked, plain = (paper.make_jobs(tyro.cli(paper.Args, args=a + ["--seeds", "1"]))[0] for a in (["--track"], []))
     assert "--track" in tracked.command and tracked.name == plain.name
-    with open(paper.job_path(str(tmp_path), tracked, "json"), "w") as f:
-        json.dump({"command": list(tracked.command), "exit_code": 0}, f)
-    assert paper.finished(str(tmp_path), plain) and paper.finished(str(tmp_path), tracked)
+    synthetic_runs(tmp_path, [tracked.name], seeds=(1,))
+    with open(runner.job_path(str(tmp_path), tracked, "json"), "w") as f:
+        json.dump({"command": list(tracked.command), "exit_code": 0, "wall_time_s": 1.0}, f)
+    assert runner.unfinished(str(tmp_path), plain) is None and runner.unfinished(str(tmp_path), tracked) is None
     longer = paper.make_jobs(tyro.cli(paper.Args, args=["--seeds", "1", "--total-timesteps", "1000"]))[0]
-    assert not paper.finished(str(tmp_path), longer)  # a flag that shapes the result still counts
+    assert runner.unfinished(str(tmp_path), longer) == "other flags"  # a flag that shapes the result still counts
 
 
-def test_paper_plot_reads_only_finished_runs_of_the_matrix(tmp_path):
+def test_paper_plot_names_each_run_it_leaves_out_and_why(tmp_path, capsys):
     names = paper.FIGURES["fig3"][1]
     synthetic_runs(tmp_path, names, seeds=(1, 2, 3, 4))
-    finish(tmp_path, names, seeds=(1, 2, 3))  # seed 4: in progress, interrupted or failed (no record of exit 0)
+    finish(tmp_path, names, seeds=(1, 2, 3))  # seed 4: in progress (a log, no record yet)
     write_log(tmp_path, "mh_maddpg", 4, "b" * 40, [0.9, 0.9], [9.0, 9.0])  # stopped at 20k steps, another commit
+    logs = tmp_path / "logs"
+    (logs / "maddpg__3.log").unlink()  # a finished run whose log was deleted
+    (logs / "mh_maddpg_no_marl__2.json").write_text("[]")  # a damaged record
+    record = json.loads((logs / "mh_maddpg__2.json").read_text())
+    (logs / "mh_maddpg__2.json").write_text(json.dumps({**record, "exit_code": -15}))
     argv = ["--plot", "--figures", "fig3", "--out", str(tmp_path), "--figures-dir", str(tmp_path / "f"), "--reps", "50"]
-    result = paper_cli(*argv)
-    assert result.returncode == 0, result.stderr
-    assert "left out, not a finished run of this matrix" in result.stdout and "mh_maddpg seed 4" in result.stdout
-    assert "| mh_maddpg | 3 |" in result.stdout and "git commit aaaaaaaaaaaa (12 runs)" in result.stdout
-    seeds_1_2 = paper_cli(*argv, "--seeds", "1", "2")  # --seeds chooses the runs --plot reads
-    assert seeds_1_2.returncode == 0 and "| mh_maddpg | 2 |" in seeds_1_2.stdout, seeds_1_2.stderr
+    paper_main(*argv)
+    printed = capsys.readouterr().out
+    left_out = printed.split("\n")[0]
+    for run in ("mh_maddpg seed 4", "maddpg seed 4", "mh_maddpg_no_selectivity seed 4", "mh_maddpg_no_marl seed 4"):
+        assert f"{run} (no record: going, or killed)" in left_out
+    assert "mh_maddpg seed 2 (failed or interrupted (exit -15))" in left_out and "maddpg seed 3 (log missing)" in left_out
+    assert "mh_maddpg_no_marl seed 2 (damaged record)" in left_out
+    assert left_out.endswith("; not run yet: 4 runs of this matrix")  # seed 5
+    assert "| mh_maddpg | 2 |" in printed and "| maddpg | 2 |" in printed and "| mh_maddpg_no_marl | 2 |" in printed
+    assert "git commit aaaaaaaaaaaa (9 runs)" in printed
+    assert "\n9 finished runs, " in printed  # the cost table counts neither the run without its log nor the others
+    paper_main(*argv, "--seeds", "1")  # --seeds chooses the runs --plot reads
+    printed = capsys.readouterr().out
+    assert "| mh_maddpg | 1 |" in printed and "mh_maddpg seed 2 (not a run of this matrix)" in printed
 
 
-def test_plot_leaves_out_a_run_that_ends_before_its_other_seeds(tmp_path):
+def test_plot_leaves_out_a_run_that_ends_before_its_other_seeds_or_whose_log_is_gone(tmp_path, capsys, monkeypatch):
     synthetic_runs(tmp_path, ["maddpg"])
     write_log(tmp_path, "maddpg", 4, "a" * 40, [0.0, 0.0], [-9.0, -9.0])  # in progress: 2 of 8 evaluations so far
-    result = subprocess.run(
-        [sys.executable, PLOT, str(tmp_path), "--out", str(tmp_path / "c.png"), "--reps", "50"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert result.returncode == 0, result.stderr
-    assert "| maddpg | 3 |" in result.stdout
-    assert "left out: maddpg seed 4 ends at step 20000, its other seeds at 80000" in result.stdout
+    (tmp_path / "logs" / "maddpg__5.json").write_text("{}")  # a record whose log was deleted
+    plot_main(monkeypatch, tmp_path, "--out", tmp_path / "c.png", "--reps", "50")
+    printed = capsys.readouterr().out
+    assert "| maddpg | 3 |" in printed
+    assert "left out: maddpg seed 4 ends at step 20000, its other seeds at 80000" in printed
+    assert f"left out: {tmp_path}/logs/maddpg__5.log is missing (its record is there)" in printed
 
 
 def test_plot_leaves_out_a_run_whose_log_lost_an_evaluation_line(tmp_path):
@@ -724,22 +538,27 @@ def test_plot_leaves_out_a_run_whose_log_lost_an_evaluation_line(tmp_path):
     assert final_scores(kept["m"], 5)[:, 0].tolist() == [280.0] * 3  # the last 5 evaluations, 260..300, of each seed
 
 
-def test_paper_plot_refuses_claims_on_mixed_code_even_of_a_figure_not_drawn(tmp_path):
+def test_paper_plot_refuses_claims_on_mixed_code_even_of_a_figure_not_drawn(tmp_path, capsys):
     synthetic_runs(tmp_path, ["mh_matd3", "matd3", "de_matd3", "seac_matd3"], commit="a" * 40)  # fig4, drawn
     synthetic_runs(tmp_path, ["maddpg"], commit="a" * 40)
     synthetic_runs(tmp_path, ["maddpg_gr", "de_maddpg", "seac_maddpg"], commit="b" * 40)  # fig2: no mh_maddpg yet
     finish(tmp_path, ["mh_matd3", "matd3", "de_matd3", "seac_matd3", "maddpg", "maddpg_gr", "de_maddpg", "seac_maddpg"])
-    flags = ["--plot", "--figures", "fig2", "fig4", "--out", str(tmp_path), "--figures-dir", str(tmp_path / "f")]
-    refused = paper_cli(*flags, "--reps", "20")
-    assert (
-        refused.returncode != 0
-        and refused.stderr.count("\n") == 1
-        and refused.stderr.startswith("paper.py: error: the logs record 2 git commits")
-    )
-    allowed = paper_cli(*flags, "--reps", "20", "--allow-mixed-commits")
-    assert allowed.returncode == 0, allowed.stderr
-    assert '**fig2: "MADDPG-GR results in poor performance": ' in allowed.stdout
-    assert "std over seeds with ddof 0" in allowed.stdout
+    flags = [
+        "--plot",
+        "--figures",
+        "fig2",
+        "fig4",
+        "--out",
+        str(tmp_path),
+        "--figures-dir",
+        str(tmp_path / "f"),
+        "--reps",
+        "20",
+    ]
+    assert refused(paper_main, *flags).startswith("paper.py: error: the logs record 2 git commits")
+    paper_main(*flags, "--allow-mixed-commits")
+    printed = capsys.readouterr().out
+    assert '**fig2: "MADDPG-GR results in poor performance": ' in printed and "std over seeds with ddof 0" in printed
 
 
 def test_the_return_axis_is_symlog_linear_within_a_tenth_with_plain_labels():
@@ -763,12 +582,20 @@ def test_improvement_tables_do_not_compare_runs_of_other_horizons():
 
 
 def test_the_cost_table_sums_the_finished_runs_records_and_their_wall_time(tmp_path):
-    os.makedirs(tmp_path / "logs")
+    synthetic_runs(tmp_path, ["mh_maddpg", "maddpg", "de_maddpg"], seeds=(1, 2))
     finish(tmp_path, ["mh_maddpg", "maddpg"], seeds=(1, 2))
-    for name, seed, wall in (("mh_maddpg", 1, 3600.0), ("mh_maddpg", 2, 4800.0), ("maddpg", 1, 1200.0), ("maddpg", 2, 1200.0)):
+    t0 = 1_800_000_000  # 2027-01-15 08:00 UTC
+    # mh_maddpg 1 [0, 3600] and maddpg 1 [1000, 2200] overlap; mh_maddpg 2 [7200, 12000] and maddpg 2 [12000, 13200]
+    # touch: 1.0 + 1.667 hours in 2 stretches
+    runs = (
+        ("mh_maddpg", 1, 3600.0, 0),
+        ("mh_maddpg", 2, 4800.0, 7200),
+        ("maddpg", 1, 1200.0, 1000),
+        ("maddpg", 2, 1200.0, 12000),
+    )
+    for name, seed, wall, start in runs:
         path = tmp_path / "logs" / f"{name}__{seed}.json"
-        record = json.loads(path.read_text())
-        path.write_text(json.dumps({**record, "wall_time_s": wall}))
+        path.write_text(json.dumps({**json.loads(path.read_text()), "wall_time_s": wall, "start_time": t0 + start}))
     failed = tmp_path / "logs" / "de_maddpg__1.json"  # a failed run costs time too, but is not a finished run
     failed.write_text(json.dumps({"command": [], "exit_code": 1, "wall_time_s": 99.0, "git_commit": "a" * 40}))
     args = tyro.cli(paper.Args, args=["--out", str(tmp_path), "--seeds", "1", "2", "--workers", "2"])
@@ -776,20 +603,24 @@ def test_the_cost_table_sums_the_finished_runs_records_and_their_wall_time(tmp_p
     assert lines[2] == "| mh_maddpg | 2 | 70.0 (60.0-80.0) | 2.33 | 78% |"
     assert lines[3] == "| maddpg | 2 | 20.0 (20.0-20.0) | 0.67 | 22% |"
     assert lines[4] == "\n4 finished runs, 3.00 run-hours: about 1.5 hours at --workers 2"
-    assert len(lines) == 5  # no TensorBoard folders: no wall time
-    # mh_maddpg 1 [0, 3600] and maddpg 1 [1000, 2200] overlap; mh_maddpg 2 [7200, 12000] and maddpg 2 [12000, 13200]
-    # touch: 1.0 + 1.667 hours in 2 stretches. An earlier try's folder of mh_maddpg 2 (older stamp) does not count.
-    t0 = 1_800_000_000  # 2027-01-15 08:00 UTC
-    for name, seed, start in (("mh_maddpg", 1, 0), ("maddpg", 1, 1000), ("mh_maddpg", 2, 5000), ("mh_maddpg", 2, 7200)):
-        os.makedirs(tmp_path / "runs" / f"flocking_v0__{name}__{seed}__{t0 + start}")
-    os.makedirs(tmp_path / "runs" / f"flocking_v0__maddpg__2__{t0 + 12000}")
-    os.makedirs(tmp_path / "runs" / f"flocking_v0__de_maddpg__1__{t0 + 90000}")  # not finished: not counted
-    assert paper.cost_table(args)[5] == (
-        "wall time with runs going: 2.67 hours in 2 stretches, from 2027-01-15 08:00 UTC to 2027-01-15 11:40 UTC"
+    assert (
+        lines[5] == "wall time with runs going: 2.67 hours in 2 stretches, from 2027-01-15 08:00 UTC to 2027-01-15 11:40 UTC"
     )
-    os.rename(tmp_path / "runs" / f"flocking_v0__maddpg__2__{t0 + 12000}", tmp_path / "runs" / "flocking_v0__maddpg__2__x")
+    # a record written before start_time was kept: the stamp of the run's newest TensorBoard folder (an earlier try's
+    # folder has an older one); without either, the run is left out of the wall time
+    path = tmp_path / "logs" / "maddpg__2.json"
+    path.write_text(json.dumps({k: v for k, v in json.loads(path.read_text()).items() if k != "start_time"}))
+    for stamp in (t0 + 5000, t0 + 12000):
+        os.makedirs(tmp_path / "runs" / f"flocking_v0__maddpg__2__{stamp}")
+    assert paper.cost_table(args)[5] == lines[5]
+    for stamp in (t0 + 5000, t0 + 12000):
+        os.rename(
+            tmp_path / "runs" / f"flocking_v0__maddpg__2__{stamp}", tmp_path / "runs" / f"flocking_v0__maddpg__2__x{stamp}"
+        )
     assert paper.cost_table(args)[5] == (
         "wall time with runs going: 2.33 hours in 2 stretches, from 2027-01-15 08:00 UTC to 2027-01-15 11:20 UTC"
-        " (1 run without a TensorBoard folder left out)"
+        " (1 run without a start time left out)"
     )
+    (tmp_path / "logs" / "maddpg__1.log").unlink()  # a run whose log is gone is not finished: it costs nothing here
+    assert paper.cost_table(args)[4] == "\n3 finished runs, 2.67 run-hours: about 1.3 hours at --workers 2"
     assert paper.cost_table(tyro.cli(paper.Args, args=["--out", str(tmp_path), "--seeds", "3"])) == ["no finished runs yet"]
