@@ -150,6 +150,13 @@ def connected_to(linked):
     return reach > 0
 
 
+def step_memory(num_envs, n_agents):
+    """Bytes that a step of num_envs environments of n_agents needs at its peak for its pairwise arrays (E, n, n) and
+    (n, n): distances, contacts, links, connectivity, observations and their temporaries, about 96 bytes per
+    (env, agent, agent) triple, 110 with limited sensing (`python benchmark/env_speed.py --memory` measures them)."""
+    return (112 * num_envs + 16) * n_agents**2
+
+
 class FlockingCore:
     """E flocking environments stepped together. Arrays: positions/velocities (E, n, 2), targets (E, 2)."""
 
@@ -160,10 +167,14 @@ class FlockingCore:
         self.num_envs = int(num_envs)
         n = self.config.n_agents
         self.n_agents = n
-        self.others_flat = np.array([j for i in range(n) for j in range(n) if j != i])  # (n (n-1),): the others of each i
-        self.self_flat = np.repeat(np.arange(n), n - 1)
+        need, limit = step_memory(self.num_envs, n), machine_memory()
+        if need > limit:
+            raise ValueError(
+                f"{self.num_envs} environment(s) of {n} agents need about {need / 2**30:,.1f} GiB for a step's pairwise "
+                f"(env, agent, agent) arrays, more than this machine's {limit / 2**30:,.1f} GiB: use fewer agents or envs"
+            )
         self.off_diag = ~np.eye(n, dtype=bool)
-        self.obs_map = self._observation_map(n)
+        self.others = np.nonzero(self.off_diag)[1].reshape(n, n - 1)  # row i: the others of agent i, in index order
         self.offsets = spawn_offsets(n, self.config.spawn_spacing)
         self.rng = np.random.default_rng(seed)
         shape = (self.num_envs, n)
@@ -175,22 +186,6 @@ class FlockingCore:
         self.ever_collided = np.zeros(self.num_envs, dtype=bool)
         self.ever_broken = np.zeros(self.num_envs, dtype=bool)
         self._update_geometry()
-
-    @staticmethod
-    def _observation_map(n):
-        """Matrix W with [p_0, v_0, .., p_{n-1}, v_{n-1}, target] @ W = the n observations without sensing mask."""
-        width = 4 + 4 * (n - 1)
-        w = np.zeros((4 * n + 2, n * width))
-        for i in range(n):
-            col = i * width
-            w[4 * i + 2 : 4 * i + 4, col : col + 2] = np.eye(2)  # own velocity
-            w[4 * n :, col + 2 : col + 4] = np.eye(2)  # target centre ...
-            w[4 * i : 4 * i + 2, col + 2 : col + 4] -= np.eye(2)  # ... minus own position
-            for k, j in enumerate(j for j in range(n) if j != i):
-                block = col + 4 + 4 * k
-                w[4 * j : 4 * j + 4, block : block + 4] += np.eye(4)  # (p_j, v_j) ...
-                w[4 * i : 4 * i + 4, block : block + 4] -= np.eye(4)  # ... minus (p_i, v_i)
-        return w
 
     def seed(self, seed):
         self.rng = np.random.default_rng(seed)
@@ -228,17 +223,23 @@ class FlockingCore:
 
     def observations(self):
         """(E, n, obs_dim) float32: [own velocity, target centre - own position, per other agent j (index order):
-        p_j - p_i, v_j - v_i (and a seen flag when sensing_radius is set)]. The unmasked part is one linear map."""
+        p_j - p_i, v_j - v_i (and a seen flag when sensing_radius is set)], gathered from the state."""
         cfg = self.config
-        state = np.concatenate([self.positions, self.velocities], axis=-1).reshape(self.num_envs, -1)  # (E, 4n)
-        obs = (np.concatenate([state, self.targets], axis=-1) @ self.obs_map).reshape(self.num_envs, self.n_agents, -1)
+        e, n = self.num_envs, self.n_agents
+        # + 0.0 turns -0.0 into 0.0, as the matrix product that computed the observations until 2026-12-18 did: they
+        # are the same bytes
+        state = np.concatenate([self.positions, self.velocities], axis=-1) + 0.0  # (E, n, 4): p_i, v_i
+        obs = np.empty((e, n, cfg.obs_dim), dtype=np.float32)
+        obs[..., 0:2] = state[..., 2:4]
+        obs[..., 2:4] = (self.targets + 0.0)[:, None, :] - state[..., 0:2]
+        others = obs[..., 4:].reshape(e, n, n - 1, -1)  # (E, n, n-1, 4 or 5), a view
+        np.subtract(np.take(state, self.others, axis=1), state[:, :, None, :], out=others[..., :4], casting="same_kind")
         if cfg.sensing_radius is not None:
-            rel = obs[..., 4:].reshape(self.num_envs, self.n_agents, self.n_agents - 1, 4)
-            seen = (self.pair_sq[:, self.self_flat, self.others_flat] <= cfg.sensing_radius**2).reshape(rel.shape[:-1] + (1,))
-            obs = np.concatenate(
-                [obs[..., :4], np.concatenate([rel * seen, seen], axis=-1).reshape(rel.shape[:2] + (-1,))], -1
-            )
-        return obs.astype(np.float32)
+            pair_sq = np.take_along_axis(self.pair_sq, self.others[None], axis=2)  # (E, n, n-1)
+            seen = pair_sq <= cfg.sensing_radius**2
+            others[..., :4] *= seen[..., None]
+            others[..., 4] = seen
+        return obs
 
     def step(self, actions):
         """Advance every environment by one step.

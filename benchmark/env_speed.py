@@ -1,10 +1,14 @@
 """Agent-steps per second of the flocking environment against mpe2's simple_spread_v3, measured in one run.
 
-    python benchmark/env_speed.py [--n-agents 4] [--seconds 2]
+    python benchmark/env_speed.py [--n-agents 4] [--seconds 2] [--repeats 1]
 
 Rows: the batched core (FlockingCore.step) at 1, 16, 256 and 1024 environments, the ParallelEnv (dict in, dict out,
 one environment), and mpe2 simple_spread_v3 (ParallelEnv, continuous actions) with the same number of agents.
 Actions are uniform random and pre-drawn; episodes are reset when they end (the core resets only the finished ones).
+`--memory` prints instead the peak memory of a vector env's reset and steps (tracemalloc) per (env, agent, agent)
+triple, against `flocking_env.step_memory`, the estimate the env refuses a team that cannot fit the machine with.
+Rates are per second of this process's CPU time, so that other processes on a loaded machine do not slow them down
+(run it with OMP_NUM_THREADS=1 to count one core); --repeats measures each row several times and keeps the best.
 """
 
 import argparse
@@ -18,15 +22,19 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import flocking_env  # noqa: E402
 
 
-def rate(step, agent_steps_per_call, seconds):
-    """Calls step() for at least `seconds` (after a warm-up) and returns agent-steps per second."""
+def rate(step, agent_steps_per_call, seconds, repeats=1):
+    """Calls step() for at least `seconds` of CPU time (after a warm-up), `repeats` times, and returns the best
+    agent-steps per CPU second."""
     for _ in range(3):
         step()
-    calls, start = 0, time.perf_counter()
-    while time.perf_counter() - start < seconds:
-        step()
-        calls += 1
-    return calls * agent_steps_per_call / (time.perf_counter() - start)
+    best = 0.0
+    for _ in range(repeats):
+        calls, start = 0, time.process_time()
+        while time.process_time() - start < seconds:
+            step()
+            calls += 1
+        best = max(best, calls * agent_steps_per_call / (time.process_time() - start))
+    return best
 
 
 def core_stepper(num_envs, n_agents, rng):
@@ -63,26 +71,57 @@ def parallel_stepper(env, rng):
     return step
 
 
+def memory_rows():
+    """Peak traced bytes of make_vec_env, reset and 3 steps, per (env, agent, agent) triple."""
+    import tracemalloc
+
+    print("| envs | agents | sensing | peak bytes / (env, agent, agent) | step_memory estimate |")
+    print("|---|---|---|---|---|")
+    for sensing in (None, 0.6):
+        for num_envs, n in ((1, 128), (4, 256), (16, 64), (256, 32)):
+            tracemalloc.start()
+            env = flocking_env.make_vec_env(flocking_env.ENV_ID, num_envs, 0, {"n_agents": n, "sensing_radius": sensing})
+            obs = env.reset()
+            for _ in range(3):  # the caller holds the last observations while the env computes the next ones
+                obs = env.step(np.zeros((num_envs, n, 2)))[0]
+            peak = tracemalloc.get_traced_memory()[1]
+            tracemalloc.stop()
+            del env, obs
+            pairs = num_envs * n**2
+            estimate = flocking_env.step_memory(num_envs, n)
+            print(f"| {num_envs} | {n} | {sensing} | {peak / pairs:.0f} | {estimate / pairs:.0f} |")
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n-agents", type=int, default=4)
-    parser.add_argument("--seconds", type=float, default=2.0, help="measuring time per row")
+    parser.add_argument("--seconds", type=float, default=2.0, help="CPU seconds per measurement")
+    parser.add_argument("--repeats", type=int, default=1, help="measurements per row; the best one is reported")
+    parser.add_argument("--memory", action="store_true", help="print the peak memory per pair of agents instead")
     args = parser.parse_args()
+    if args.n_agents < 2:
+        parser.error(f"--n-agents must be >= 2, got {args.n_agents}")
+    if not (args.seconds > 0 and args.seconds < float("inf")):
+        parser.error(f"--seconds must be a finite number > 0, got {args.seconds}")
+    if args.repeats < 1:
+        parser.error(f"--repeats must be >= 1, got {args.repeats}")
+    if args.memory:
+        return memory_rows()
     from mpe2 import simple_spread_v3
 
     rng = np.random.default_rng(0)
     n = args.n_agents
     rows = []
     for num_envs in (1, 16, 256, 1024):
-        rows.append(
-            (f"flocking batched core, {num_envs} envs", rate(core_stepper(num_envs, n, rng), num_envs * n, args.seconds))
-        )
-    rows.append(("flocking ParallelEnv", rate(parallel_stepper(flocking_env.parallel_env(n_agents=n), rng), n, args.seconds)))
+        core = core_stepper(num_envs, n, rng)
+        rows.append((f"flocking batched core, {num_envs} envs", rate(core, num_envs * n, args.seconds, args.repeats)))
+    parallel = parallel_stepper(flocking_env.parallel_env(n_agents=n), rng)
+    rows.append(("flocking ParallelEnv", rate(parallel, n, args.seconds, args.repeats)))
     mpe = simple_spread_v3.parallel_env(N=n, continuous_actions=True, max_cycles=25)
-    mpe_rate = rate(parallel_stepper(mpe, rng), n, args.seconds)
+    mpe_rate = rate(parallel_stepper(mpe, rng), n, args.seconds, args.repeats)
     rows.append(("mpe2 simple_spread_v3 ParallelEnv", mpe_rate))
-    print(f"n_agents = {n}, {args.seconds:.1f} s per row\n")
-    print("| what | agent-steps / s | vs mpe2 |")
+    print(f"n_agents = {n}, best of {args.repeats} x {args.seconds:.1f} CPU s per row\n")
+    print("| what | agent-steps / CPU s | vs mpe2 |")
     print("|---|---|---|")
     for name, value in rows:
         print(f"| {name} | {value:,.0f} | {value / mpe_rate:.1f}x |")
