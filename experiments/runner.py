@@ -203,7 +203,9 @@ def run_all(jobs, out, workers, start_within_h=None):
             process.terminate()
 
     main = threading.current_thread() is threading.main_thread()
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)} if main else {}
+    # a signal ignored already stays so (a script's background job ignores SIGINT, and so does its runner)
+    mine = [s for s in (signal.SIGINT, signal.SIGTERM) if main and signal.getsignal(s) is not signal.SIG_IGN]
+    previous = {s: signal.signal(s, on_signal) for s in mine}
     todo = [job for job in jobs if unfinished(out, job) is not None]
     left, walls = list(todo), {}  # walls: NAME: the wall times of its runs that exited 0, earlier invocations' too
     for path in sorted(glob.glob(os.path.join(out, "logs", "*__*.json"))):
