@@ -125,8 +125,6 @@ def old_run_folders(out, job):
 
 def make_logs(out, prog):
     """Create OUT/logs, or exit with one line saying why it cannot be."""
-    if os.path.exists(out) and not os.path.isdir(out):
-        raise SystemExit(f"{prog}: error: --out {out} is a file, not a folder")
     try:
         os.makedirs(os.path.join(out, "logs"), exist_ok=True)
     except OSError as err:

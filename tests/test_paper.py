@@ -119,7 +119,7 @@ def test_configs_picks_configurations_of_the_figures_in_its_order_within_each_se
         (["--slurm"], "--slurm: no sbatch on this machine's PATH"),
         (["--dry-run", "--seeds", "1", "-1"], "--seeds must lie in [0, 2**31), got 1 -1"),
         (["--dry-run", "--seeds", str(2**31)], "--seeds must lie in [0, 2**31), got 2147483648"),
-        (["--out", "a_file"], "--out a_file is a file, not a folder"),
+        (["--out", "a_file"], "--out a_file: cannot create a_file/logs (Not a directory)"),
         (["--plot", "--out", "nowhere"], "--plot: no folder nowhere (--out: the folder of a matrix's logs/)"),
         (["--workers", "0", "--seeds", "-1"], "--seeds must lie in [0, 2**31), got -1; --workers must be"),
     ],

@@ -348,7 +348,8 @@ def test_run_py_refuses_a_file_as_out_in_one_line_with_exit_code_1(tmp_path):
     argv = [sys.executable, os.path.join(EXPERIMENTS, "run.py"), "--scripts", "maddpg.py", "--out", str(tmp_path / "f")]
     result = subprocess.run(argv, capture_output=True, text=True, timeout=30)
     assert result.returncode == 1 and result.stdout == ""
-    assert result.stderr == f"run.py: error: --out {tmp_path / 'f'} is a file, not a folder\n"
+    f = tmp_path / "f"
+    assert result.stderr == f"run.py: error: --out {f}: cannot create {f / 'logs'} (Not a directory)\n"
 
 
 def test_run_py_help_explains_every_flag_and_the_extra_args(capsys):
