@@ -184,6 +184,10 @@ def test_non_finite_actions_stop_the_run_in_one_line(script, tmp_path):
     assert message.startswith(f"{script}: error: non-finite "), message
     assert "at global_step" in message and "stopped (logs flushed" in message
     assert any((tmp_path / "runs").rglob("events.out.tfevents*"))
+    # its weights are finite, so they were saved and load; evaluating them stops in one line too
+    (model,) = (tmp_path / "runs").rglob("*.cleanrl_model")
+    message = one_line_exit(run_main(script, ["--eval-only", "--load-model", str(model), "--no-cuda"], tmp_path))
+    assert message.startswith(f"{script}: error: --load-model {model}: its actors give non-finite actions of agent ")
 
 
 def test_the_eta_and_the_videos_are_printed(tmp_path):
