@@ -78,9 +78,11 @@ def lock_held(out, job):
 
 
 def start_runner(out, jobs, workers, setup=""):
-    """A separate process running runner.run_all on jobs in out, after the statements in setup; output merged."""
+    """A separate process running runner.run_all on jobs in out, after the statements in setup; output merged. Its
+    SIGINT is Python's default even where the tests run as a script's background job (which ignores SIGINT)."""
     plain = [(job.name, job.seed, job.command) for job in jobs]
-    code = f"import sys, time; sys.path.insert(0, {EXPERIMENTS!r}); import runner\n{setup}\n"
+    code = f"import signal, sys, time; sys.path.insert(0, {EXPERIMENTS!r}); import runner\n{setup}\n"
+    code += "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
     code += f"sys.exit(runner.run_all([runner.Job(*job) for job in {plain!r}], {out!r}, {workers}))"
     return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
