@@ -198,8 +198,9 @@ def unjudgeable(runs, names):
 
 def instability_note(runs, names, last, labels):
     """A line under a stability claim over the configurations names: over every run of runs, the Pearson r of a run's
-    return instability with its final success rate, then each configuration's medians of the two (None where a
-    success rate is NaN): where r is high, a configuration that fluctuates less may mainly learn less."""
+    return instability with its final success rate, then each configuration's median return instability and final
+    success IQM (None where a success rate is NaN): where r is high, a configuration that fluctuates less may mainly
+    learn less."""
     score = lambda name, s, column: scores(runs[name], s, column, last)
     instability = np.concatenate([score(name, "instability", RETURN) for name in runs])
     success = np.concatenate([score(name, "final", SUCCESS) for name in runs])
@@ -208,12 +209,12 @@ def instability_note(runs, names, last, labels):
     r = np.corrcoef(instability, success)[0, 1]
     medians = ", ".join(
         f"{labels.get(name, name)} {np.median(score(name, 'instability', RETURN)):.2f} "
-        f"({np.median(score(name, 'final', SUCCESS)):.2f})"
+        f"({metrics.aggregate_iqm(score(name, 'final', SUCCESS)[:, None]):.2f})"
         for name in names
     )
     return (
         f"Return instability and learning: over all {len(success)} runs, a run's return instability correlates "
-        f"r = {r:.2f} with its final success rate; median return instability (final success rate): {medians}"
+        f"r = {r:.2f} with its final success rate; median return instability (final success IQM): {medians}"
     )
 
 

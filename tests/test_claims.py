@@ -65,7 +65,7 @@ def test_a_stability_claim_says_how_instability_goes_with_learning():
     labels = {"fig4": {"de_matd3": "DE-MATD3", "mh_matd3": "MH-MATD3"}}
     note = (
         "Return instability and learning: over all 6 runs, a run's return instability correlates r = 1.00 with its "
-        "final success rate; median return instability (final success rate): DE-MATD3 0.00 (0.00), MH-MATD3 0.89 (0.20)"
+        "final success rate; median return instability (final success IQM): DE-MATD3 0.00 (0.00), MH-MATD3 0.89 (0.20)"
     )
     assert claims.instability_note(runs, ["de_matd3", "mh_matd3"], 1, labels["fig4"]) == note
     lines = claims.claims_report(runs, ["fig4"], 1, 50, labels)
