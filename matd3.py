@@ -223,20 +223,24 @@ def check_memory(args, device):
         "networks": 4 * 5 * (2 * critic + actor),  # weights, targets, gradients, Adam's two moments
         "minibatch": 4 * 4 * n * args.batch_size * n * (obs_dim + act_dim),  # observations, next ones, actions (x2)
     }
+    # the flocking envs hold about 96 bytes per (episode, agent, other agent): distances, masks, the link graph's
+    # products, and the observations' 4 entries per other agent in float64 and float32
     episodes = args.num_envs + args.eval_episodes + final_episodes
-    env = 96 * episodes * n * n if args.env_id in (flocking_env.ENV_ID, "flocking_env") else 0  # about 96 bytes a pair
-    on_gpu = device.type == "cuda"
-    needs = {"memory": env + (0 if on_gpu else sum(parts.values())), "GPU memory": sum(parts.values()) if on_gpu else 0}
-    has = {"memory": flocking_env.machine_memory()}
-    has["GPU memory"] = torch.cuda.get_device_properties(device).total_memory if on_gpu else 0
+    parts["envs"] = 96 * episodes * n * n if args.env_id in (flocking_env.ENV_ID, "flocking_env") else 0
+    learner = parts["replay buffer"] + parts["networks"] + parts["minibatch"]
+    if device.type == "cuda":
+        fits = {"memory": (parts["envs"], flocking_env.machine_memory(), "this machine")}
+        fits["GPU memory"] = (learner, torch.cuda.get_device_properties(device).total_memory, "the GPU")
+    else:
+        fits = {"memory": (learner + parts["envs"], flocking_env.machine_memory(), "this machine")}
     gib = 2**30
-    for kind in needs:
-        if needs[kind] > has[kind]:
+    for kind, (needed, available, where) in fits.items():
+        if needed > available:
             detail = ", ".join(f"{name} {size / gib:.1f} GiB" for name, size in parts.items())
             sys.exit(
-                f"{os.path.basename(__file__)}: error: this run needs about {needs[kind] / gib:.1f} GiB of {kind} ({detail}, "
-                f"envs {env / gib:.1f} GiB; {n} agents, observations of {obs_dim}) but this machine has {has[kind] / gib:.1f}"
-                " GiB: lower --n-agents, --buffer-size, --batch-size or the episode counts"
+                f"{os.path.basename(__file__)}: error: this run needs about {needed / gib:.1f} GiB of {kind} ({detail}; "
+                f"{n} agents, observations of {obs_dim}) but {where} has {available / gib:.1f} GiB: lower --n-agents, "
+                "--buffer-size, --batch-size or the episode counts"
             )
 
 
