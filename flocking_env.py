@@ -21,6 +21,7 @@ bounce off each other: a contact is only counted and penalised.
 import dataclasses
 import importlib
 import json
+import numbers
 import os
 from dataclasses import dataclass
 
@@ -150,6 +151,22 @@ def connected_to(linked):
     return reach > 0
 
 
+def real_array(values, what, dtype=np.float64):
+    """values as an array of dtype, for actions: bool, int and float values pass; complex numbers (whose imaginary part
+    a conversion would drop), strings and other objects are a ValueError naming `what`."""
+    try:
+        array = np.asarray(values)
+    except ValueError:
+        raise ValueError(f"{what} must be an array of numbers, got a ragged sequence") from None
+    if array.dtype == object and all(isinstance(v, numbers.Real) for v in array.flat):
+        array = np.array(array.tolist(), dtype=np.float64)  # Python ints beyond int64
+    if array.dtype.kind not in "biuf":
+        kind = {"c": "complex", "U": "string", "S": "bytes", "O": "object"}.get(array.dtype.kind, "non-numeric")
+        shown = f": {array}" if array.size <= 8 else ""
+        raise ValueError(f"{what} must be real numbers (bool, int or float), got {kind} values ({array.dtype}){shown}")
+    return np.asarray(array, dtype=dtype)
+
+
 def step_memory(num_envs, n_agents):
     """Bytes that a step of num_envs environments of n_agents needs at its peak for its pairwise arrays (E, n, n) and
     (n, n): distances, contacts, links, connectivity, observations and their temporaries, about 96 bytes per
@@ -167,11 +184,12 @@ class FlockingCore:
         self.num_envs = int(num_envs)
         n = self.config.n_agents
         self.n_agents = n
-        need, limit = step_memory(self.num_envs, n), machine_memory()
+        need, limit = step_memory(self.num_envs, n) / 2**30, machine_memory() / 2**30  # GiB
         if need > limit:
+            need = f"{need:,.1f}" if need < 1e6 else f"{need:.1e}"
             raise ValueError(
-                f"{self.num_envs} environment(s) of {n} agents need about {need / 2**30:,.1f} GiB for a step's pairwise "
-                f"(env, agent, agent) arrays, more than this machine's {limit / 2**30:,.1f} GiB: use fewer agents or envs"
+                f"{self.num_envs} environment(s) of {n} agents need about {need} GiB for a step's pairwise "
+                f"(env, agent, agent) arrays, more than this machine's {limit:,.1f} GiB: use fewer agents or envs"
             )
         self.off_diag = ~np.eye(n, dtype=bool)
         self.others = np.nonzero(self.off_diag)[1].reshape(n, n - 1)  # row i: the others of agent i, in index order
@@ -248,7 +266,7 @@ class FlockingCore:
         terminated (E,), truncated (E,) and info: a dict of arrays, one reward term per key, plus contacts.
         """
         cfg = self.config
-        actions = np.asarray(actions, dtype=np.float64)
+        actions = real_array(actions, "actions")
         if actions.shape != (self.num_envs, self.n_agents, 2):
             raise ValueError(f"actions must have shape {(self.num_envs, self.n_agents, 2)}, got {actions.shape}")
         if not np.isfinite(actions).all():
@@ -357,14 +375,12 @@ class FlockingParallelEnv(ParallelEnv):
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise ValueError(f"missing actions for {missing}")
+        unknown = [a for a in actions if a not in self.agents]
+        if unknown:
+            raise ValueError(f"actions for unknown agents {unknown}; the agents are {self.agents}")
         batch = np.zeros((1, self.num_agents, 2))
         for i, a in enumerate(self.agents):
-            action = np.asarray(actions[a], dtype=np.float64)
-            if action.shape != (2,):
-                raise ValueError(f"action of {a} must have shape (2,), got {action.shape}")
-            if not np.isfinite(action).all():
-                raise ValueError(f"action of {a} is not finite: {action}")
-            batch[0, i] = action
+            batch[0, i] = self.check_action(a, actions[a])
         obs, rewards, terminated, truncated, info = self.core.step(batch)
         agents = self.agents
         if terminated[0] or truncated[0]:
@@ -380,6 +396,15 @@ class FlockingParallelEnv(ParallelEnv):
             infos,
         )
 
+    def check_action(self, agent, action):
+        """The action of one agent as a float64 array (2,); a ValueError naming the agent when it is not one."""
+        action = real_array(action, f"action of {agent}")
+        if action.shape != (2,):
+            raise ValueError(f"action of {agent} must have shape (2,), got {action.shape}")
+        if not np.isfinite(action).all():
+            raise ValueError(f"action of {agent} is not finite: {action}")
+        return action
+
     def render(self):
         if self.render_mode is None:
             raise ValueError("render() needs render_mode='rgb_array'")
@@ -394,9 +419,20 @@ def parallel_env(**kwargs):
     return FlockingParallelEnv(**kwargs)
 
 
+class FlockingAECEnv(parallel_to_aec_wrapper):
+    """PettingZoo's AEC form of the ParallelEnv, which checks each agent's action when it is given (the converter
+    alone passes them on at the end of a cycle, when a bad one can no longer be replaced)."""
+
+    def step(self, action):
+        agent = self.agent_selection
+        if not (self.terminations[agent] or self.truncations[agent]):
+            action = self.env.check_action(agent, action)
+        super().step(action)
+
+
 def env(**kwargs):
     """The flocking environment in PettingZoo's AEC form."""
-    return parallel_to_aec_wrapper(parallel_env(**kwargs))
+    return FlockingAECEnv(parallel_env(**kwargs))
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -519,7 +555,7 @@ class PettingZooVecEnv:
         return np.stack([self._reset_one(e, None if seed is None else seed + e) for e in range(self.num_envs)])
 
     def step(self, actions):
-        actions = np.asarray(actions, dtype=np.float32)
+        actions = real_array(actions, "actions", np.float32)
         if actions.shape != (self.num_envs, self.n_agents, self.act_dim):
             raise ValueError(f"actions must have shape {(self.num_envs, self.n_agents, self.act_dim)}, got {actions.shape}")
         if not np.isfinite(actions).all():
@@ -678,7 +714,7 @@ def save_video(frames, path, fps=10):
     """Write a list of RGB frames to path: .gif (Pillow) or .mp4 (imageio-ffmpeg)."""
     import imageio.v2 as imageio
 
-    if str(path).endswith(".gif"):
+    if str(path).lower().endswith(".gif"):
         imageio.mimsave(path, frames, duration=1000 / fps, loop=0)
     else:
         imageio.mimsave(path, frames, fps=fps)
@@ -687,17 +723,33 @@ def save_video(frames, path, fps=10):
 POLICIES = {"potential_field": potential_field_policy, "greedy": greedy_policy, "random": random_policy}
 
 
-def main():
+def main(argv=None):
     """Render one episode of a hand-made policy: python flocking_env.py --policy potential_field --out episode.gif"""
     import argparse
 
-    parser = argparse.ArgumentParser(description="Render one flocking episode of a hand-made policy.")
+    parser = argparse.ArgumentParser(prog="flocking_env.py", description="Render one flocking episode of a hand-made policy.")
     parser.add_argument("--policy", choices=sorted(POLICIES), default="potential_field")
-    parser.add_argument("--n-agents", type=int, default=4)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--n-agents", type=int, default=4, help="number of agents (>= 2)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the episode and the policy, in [0, 2**32 - 1]")
     parser.add_argument("--out", default="episode.gif", help=".gif or .mp4 for the episode, .png for one picture of it")
-    args = parser.parse_args()
-    env_ = parallel_env(n_agents=args.n_agents, render_mode="rgb_array")
+    args = parser.parse_args(argv)
+    if args.n_agents < 2:
+        parser.error(f"--n-agents must be >= 2, got {args.n_agents}")
+    if not 0 <= args.seed < 2**32:
+        parser.error(f"--seed must be in [0, 2**32 - 1], got {args.seed}")
+    if os.path.splitext(args.out)[1].lower() not in (".gif", ".mp4", ".png"):
+        parser.error(f"--out must end in .gif, .mp4 or .png, got {args.out!r}")
+    try:
+        env_ = parallel_env(n_agents=args.n_agents, render_mode="rgb_array")
+    except ValueError as err:  # a team too large for the machine's memory
+        parser.error(str(err))
+    existed = os.path.lexists(args.out)
+    try:  # before the episode: a file that cannot be created is refused now, not after the work
+        open(args.out, "ab").close()
+    except OSError as err:
+        parser.error(f"cannot write --out {args.out}: {err.strerror}")
+    if not existed:
+        os.remove(args.out)
     obs, _ = env_.reset(seed=args.seed)
     rng, frames, total = np.random.default_rng(args.seed), [env_.render()], 0.0
     while env_.agents:
@@ -708,16 +760,19 @@ def main():
         frames.append(env_.render())
     success = bool(next(iter(infos.values()))["is_success"])
     print(f"{args.policy}: {len(frames) - 1} steps, mean return {total:.2f}, success {success}")
-    if args.out.endswith(".png"):
-        import imageio.v2 as imageio
+    try:
+        if args.out.lower().endswith(".png"):
+            import imageio.v2 as imageio
 
-        stack = np.stack(frames)
-        visited = (np.all(stack == (30, 80, 200), axis=-1) | np.all(stack == (220, 30, 30), axis=-1)).any(axis=0)
-        picture = frames[-1].copy()  # the last frame over the agents' paths
-        picture[visited & np.all(picture == 255, axis=-1)] = (185, 200, 240)
-        imageio.imwrite(args.out, picture)
-    else:
-        save_video(frames, args.out)
+            stack = np.stack(frames)
+            visited = (np.all(stack == (30, 80, 200), axis=-1) | np.all(stack == (220, 30, 30), axis=-1)).any(axis=0)
+            picture = frames[-1].copy()  # the last frame over the agents' paths
+            picture[visited & np.all(picture == 255, axis=-1)] = (185, 200, 240)
+            imageio.imwrite(args.out, picture)
+        else:
+            save_video(frames, args.out)
+    except OSError as err:  # e.g. the disk filled up during the episode
+        parser.exit(1, f"flocking_env.py: error: cannot write --out {args.out}: {err}\n")
     print(f"wrote {args.out}")
 
 

@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+import tracemalloc
 from types import SimpleNamespace
 
 import numpy as np
@@ -252,6 +253,71 @@ def test_sensing_radius_hides_far_agents():
     np.testing.assert_allclose(obs[4:], [0.3, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0], atol=1e-6)
 
 
+def dense_observations(core):
+    """The observations as the env computed them until 2026-12-18: one product with a dense (4n+2) x n obs_dim map
+    (memory n^3), then the sensing mask. The reference the gathered observations must equal byte for byte."""
+    n, cfg = core.n_agents, core.config
+    width = 4 + 4 * (n - 1)
+    w = np.zeros((4 * n + 2, n * width))
+    for i in range(n):
+        col = i * width
+        w[4 * i + 2 : 4 * i + 4, col : col + 2] = np.eye(2)  # own velocity
+        w[4 * n :, col + 2 : col + 4] = np.eye(2)  # target centre ...
+        w[4 * i : 4 * i + 2, col + 2 : col + 4] -= np.eye(2)  # ... minus own position
+        for k, j in enumerate(j for j in range(n) if j != i):
+            w[4 * j : 4 * j + 4, col + 4 + 4 * k : col + 8 + 4 * k] += np.eye(4)  # (p_j, v_j) ...
+            w[4 * i : 4 * i + 4, col + 4 + 4 * k : col + 8 + 4 * k] -= np.eye(4)  # ... minus (p_i, v_i)
+    state = np.concatenate([core.positions, core.velocities], axis=-1).reshape(core.num_envs, -1)
+    obs = (np.concatenate([state, core.targets], axis=-1) @ w).reshape(core.num_envs, n, -1)
+    if cfg.sensing_radius is not None:
+        rel = obs[..., 4:].reshape(core.num_envs, n, n - 1, 4)
+        seen = (np.take_along_axis(core.pair_sq, core.others[None], axis=2) <= cfg.sensing_radius**2)[..., None]
+        obs = np.concatenate([obs[..., :4], np.concatenate([rel * seen, seen], axis=-1).reshape(rel.shape[:2] + (-1,))], -1)
+    return obs.astype(np.float32)
+
+
+@pytest.mark.parametrize("n_agents", [3, 4, 8])
+@pytest.mark.parametrize("sensing_radius", [None, 0.5])
+def test_gathered_observations_are_the_dense_maps_bytes(n_agents, sensing_radius):
+    """The observations are gathered from the state (memory E n^2) instead of one product with a dense map that grew as
+    n^3 (954 GiB at 2000 agents); every byte stayed the same, signed zeros of a hand-made state included."""
+    core = FlockingCore(6, FlockingConfig(n_agents=n_agents, sensing_radius=sensing_radius, max_cycles=20), seed=n_agents)
+    obs, rng = core.reset(), np.random.default_rng(0)
+    for t in range(40):
+        assert obs.tobytes() == dense_observations(core).tobytes(), t
+        obs, _, terminated, truncated, _ = core.step(rng.uniform(-1.2, 1.2, (6, n_agents, 2)))
+        if (terminated | truncated).any():
+            obs = core.reset(terminated | truncated)
+    core.positions[0, :2], core.velocities[0, :2], core.targets[0] = -0.0, -0.0, (-0.0, 1.0)  # coincident, signed zeros
+    core._update_geometry()
+    assert core.observations().tobytes() == dense_observations(core).tobytes()
+
+
+def test_a_step_needs_memory_in_e_n_squared_and_its_estimate_bounds_it():
+    for num_envs, n_agents, sensing_radius in ((1, 128, None), (16, 64, 0.6)):
+        tracemalloc.start()
+        env = flocking_env.make_vec_env("flocking_v0", num_envs, 0, {"n_agents": n_agents, "sensing_radius": sensing_radius})
+        obs = env.reset()
+        for _ in range(2):
+            obs = env.step(np.zeros((num_envs, n_agents, 2)))[0]
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        assert obs.shape == (num_envs, n_agents, env.obs_dim)
+        assert peak <= flocking_env.step_memory(num_envs, n_agents)  # 2.1 MB and 7.4 MB, where the dense map took 268 MB
+
+
+def test_a_team_too_large_for_the_machine_is_refused_before_allocating(monkeypatch):
+    monkeypatch.setattr(flocking_env, "machine_memory", lambda: 2**30)
+    FlockingCore(4, FlockingConfig(n_agents=32))
+    with pytest.raises(ValueError, match=r"4 environment\(s\) of 2000 agents need about 1.7 GiB .* machine.s 1.0 GiB"):
+        FlockingCore(4, FlockingConfig(n_agents=2000))
+    monkeypatch.undo()
+    with pytest.raises(ValueError, match=r"of 1000000 agents need about 119,209.3 GiB"):
+        flocking_env.parallel_env(n_agents=10**6)  # at once, not after building n^2 index arrays
+    with pytest.raises(ValueError, match="need about"):
+        flocking_env.make_vec_env("flocking_v0", 10**9, 0)
+
+
 # Batched core == ParallelEnv -------------------------------------------------------------------------------------------
 
 
@@ -368,6 +434,92 @@ def test_bad_kwargs_raise_clear_errors():
         flocking_env.parallel_env(render_mode="human")
     with pytest.raises(ValueError, match="reward_scale"):
         flocking_env.parallel_env(reward_scale=0.0)
+
+
+def step_one_action(api, action):
+    """Step one of the env's four APIs with `action` as the first agent's action (the others' are zero)."""
+    if api == "parallel":
+        env = flocking_env.parallel_env()
+        env.reset(seed=0)
+        return env.step({a: action if a == "agent_0" else np.zeros(2) for a in env.agents})
+    if api == "aec":
+        env = flocking_env.env()
+        env.reset(seed=0)
+        return env.step(action)
+    if api == "vec":
+        env = flocking_env.make_vec_env("flocking_v0", 2, 0)
+    else:
+        env = flocking_env.make_vec_env("mpe2.simple_spread_v3", 2, 0, {"continuous_actions": True, "N": 2})
+    env.reset()
+    actions = np.zeros((2, env.n_agents, env.act_dim), dtype=object)
+    actions[0, 0, :2] = action
+    return env.step(actions.tolist())
+
+
+@pytest.mark.parametrize("api", ["parallel", "aec", "vec", "pettingzoo vec"])
+def test_complex_string_and_object_actions_are_refused_real_numbers_of_any_kind_pass(api):
+    """A complex action lost its imaginary part (with a ComplexWarning at most) and the string "1" became 1.0."""
+    for action, kind in (([0.5 + 1j, 0.0], "complex"), (["1", "0"], "string"), ([None, 0.0], "object")):
+        with pytest.raises(ValueError, match=rf"must be real numbers \(bool, int or float\), got {kind} values"):
+            step_one_action(api, action)
+    for action in ([True, False], [1, 0], [0.5, -0.5], np.array([1, 0], dtype=np.int8), [10**30, 0]):
+        step_one_action(api, action)
+
+
+def test_an_aec_action_is_checked_when_given_and_can_be_replaced():
+    env = flocking_env.env()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action of agent_0 must be real numbers"):
+        env.step(np.array([0.5j, 0.0]))
+    assert env.agent_selection == "agent_0"
+    for _ in range(4):
+        env.step(np.zeros(2, dtype=np.float32))
+    assert env.agent_selection == "agent_0" and env.rewards["agent_3"] != 0  # the cycle completed
+
+
+def test_actions_for_unknown_agents_are_refused():
+    env = flocking_env.parallel_env()
+    env.reset(seed=0)
+    good = {a: np.zeros(2) for a in env.agents}
+    with pytest.raises(ValueError, match=r"actions for unknown agents \['agent_4', 'scout'\]; the agents are \['agent_0'"):
+        env.step({**good, "agent_4": np.zeros(2), "scout": np.zeros(2)})
+    env.step(good)
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--n-agents", "1"], "--n-agents must be >= 2, got 1"),
+        (["--n-agents", "99999999999"], "of 99999999999 agents need about 1.2e+15 GiB"),
+        (["--seed", "-1"], "--seed must be in [0, 2**32 - 1], got -1"),
+        (["--seed", "99999999999999999999"], "--seed must be in [0, 2**32 - 1], got 99999999999999999999"),
+        (["--out", "f.txt"], "--out must end in .gif, .mp4 or .png, got 'f.txt'"),
+        (["--out", "/nonexistent/x.png"], "cannot write --out /nonexistent/x.png: No such file or directory"),
+        (["--out", "/proc/e.gif"], "cannot write --out /proc/e.gif:"),
+        (["--out", "{tmp}"], "--out must end in .gif, .mp4 or .png"),
+        (["--out", "{tmp}/folder.gif"], "folder.gif: Is a directory"),
+    ],
+)
+def test_the_render_cli_refuses_bad_input_in_one_line_before_the_episode(argv, message, tmp_path, monkeypatch, capsys):
+    (tmp_path / "folder.gif").mkdir()
+    argv = [a.format(tmp=tmp_path) for a in argv]
+    monkeypatch.setattr(sys, "argv", ["flocking_env.py", *argv])
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exit_:
+        flocking_env.main()
+    out, err = capsys.readouterr()
+    assert exit_.value.code != 0 and out == ""  # refused before the episode ran (it prints a summary)
+    assert err.strip().splitlines()[-1].startswith("flocking_env.py: error: ") and message in err.strip().splitlines()[-1]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["folder.gif"]  # nothing written, no probe file left
+
+
+def test_the_render_cli_writes_a_picture(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(sys, "argv", ["flocking_env.py", "--n-agents", "3", "--seed", "4294967295", "--out", "e.PNG"])
+    monkeypatch.chdir(tmp_path)
+    short = functools.partial(flocking_env.FlockingParallelEnv, max_cycles=5, render_size=100)  # a quick episode
+    monkeypatch.setattr(flocking_env, "parallel_env", short)
+    flocking_env.main()
+    assert capsys.readouterr().out.splitlines()[-1] == "wrote e.PNG" and (tmp_path / "e.PNG").stat().st_size > 500
 
 
 # Rendering -------------------------------------------------------------------------------------------------------------
