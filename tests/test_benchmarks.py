@@ -2,9 +2,13 @@
 a performance claim comes from the benchmark's printed numbers, not from a test)."""
 
 import os
+import re
 import shutil
 import subprocess
 import sys
+from types import SimpleNamespace
+
+import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 UPDATE_SPEED = os.path.join(ROOT, "benchmark", "update_speed.py")
@@ -34,3 +38,27 @@ def test_before_after_times_the_changed_scripts_and_refuses_bad_input(tmp_path):
     (tmp_path / "mh_maddpg.py").write_text(open(os.path.join(ROOT, "mh_maddpg.py")).read())
     same = update_speed("--before", str(tmp_path))
     assert same.returncode != 0 and "no script differs" in same.stderr
+
+
+def test_floor_prints_one_line_per_script_and_setting_and_refuses_bad_input():
+    result = update_speed("--floor", "--agents", "2", "3", "--batch", "8", "--repeats", "1", "--rounds", "1", "--threads", "1",
+                          "--clock", "cpu", "--scripts", "maddpg", "matd3.py")  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    keys = "update_ms floor_ms ratio adam_ms soft_ms rest_ms products gflop floor_gflops minflt".split()
+    pattern = r"(\w+) n=(\d+) batch=(\d+) " + " ".join(rf"{key}=([\d.]+)" for key in keys)
+    rows = [re.fullmatch(pattern, line) for line in result.stdout.splitlines() if not line.startswith(("#", "torch"))]
+    assert all(rows) and [row.group(1, 2, 3) for row in rows] == [
+        (script, n, "8") for n in ("2", "3") for script in ("maddpg", "matd3")
+    ], result.stdout
+    assert {row.group(1): row.group(3 + keys.index("products") + 1) for row in rows} == {"maddpg": "32", "matd3": "38.5"}
+    sys.path.insert(0, os.path.dirname(UPDATE_SPEED))
+    import update_speed as module  # the refusals in-process: the one-line exit is the --before mode's, tested above
+
+    for argv, message in [
+        ({"agents": [1]}, "--agents must be at least 2"),
+        ({"agents": [4], "batch": [3]}, "--batch at least the largest --agents"),
+        ({"scripts": ["nope"]}, "--scripts nope: not a script"),
+    ]:
+        cli = SimpleNamespace(**{"agents": [4], "batch": [256], "scripts": None, **argv})
+        with pytest.raises(SystemExit, match=re.escape(message)):
+            module.floor_table(cli, module.update_args())

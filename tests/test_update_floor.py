@@ -9,8 +9,11 @@ from collections import Counter
 
 import pytest
 import torch
+import torch.nn.functional as F
 from helpers import MODULES, ROOT, batch
 from torch.profiler import profile
+
+import maddpg
 
 sys.path.insert(0, str(ROOT / "benchmark"))
 import update_speed  # noqa: E402
@@ -78,3 +81,43 @@ def test_maddpg_products_are_the_hand_derived_ones(update_actor):
     assert shapes(calls) == expected
     flop = sum(2 * count * a[0] * a[1] * a[2] * b[-1] for (_, (*_, a, b)), count in expected.items())
     assert sum(call.flop() for call in calls) == flop  # 2 x batch x rows x inner x columns per product
+
+
+# Part 2: what the speed-up changed computes what it computed before -----------------------------------------------
+
+
+def q_of_proposals_before(qf, observations, actions, proposals):
+    """mh_*.py's q_of_proposals before issue 29 (commit b486219): every step a new (n, k * B, hidden) tensor."""
+    n, k, batch, act_dim = proposals.shape
+    hidden = qf.first_layer(maddpg.joint(observations), maddpg.joint(actions))
+    agents = torch.arange(n, device=proposals.device)
+    own_weight = qf.fc1.weight[:, -n * act_dim :].unflatten(1, (n, act_dim))[agents, agents]
+    change = torch.bmm((proposals - actions[:, None]).flatten(1, 2), own_weight)
+    x = F.relu(change.unflatten(1, (k, batch)) + hidden[:, None]).flatten(1, 2)
+    x = F.relu(qf.fc2(x))
+    return qf.fc3(x).squeeze(-1).unflatten(1, (k, batch))
+
+
+BEFORE = {"q_of_proposals": q_of_proposals_before}  # a helper the speed-up changed -> its implementation before
+SPED_UP = [name for name in MODULES if any(hasattr(importlib.import_module(name), helper) for helper in BEFORE)]
+
+
+@pytest.mark.parametrize("name", SPED_UP)
+def test_the_sped_up_update_is_the_update_before(name, monkeypatch):
+    """Six updates (both kinds) from the same weights on the same minibatch, with the helpers as they were before and
+    as they are: the same logs and the same weights, to float rounding."""
+    module, n = importlib.import_module(name), 4
+    data, args = batch(n, 64, OBS, ACT), update_speed.update_args()
+    before, after = (update_speed.ScriptUpdate(module, n, OBS, ACT, args) for _ in range(2))
+    for step in range(6):
+        with monkeypatch.context() as patch:
+            for helper, implementation in BEFORE.items():
+                if hasattr(module, helper):
+                    patch.setattr(module, helper, implementation)
+            torch.manual_seed(step)  # the TD3 files' target noise
+            logs_before = before.update(data, step % 2 == 0)
+        torch.manual_seed(step)
+        logs_after = after.update(data, step % 2 == 0)
+        torch.testing.assert_close(logs_after, logs_before)
+    for (net, old), new in zip(before.learner.networks().items(), after.learner.networks().values()):
+        torch.testing.assert_close(dict(new.named_parameters()), dict(old.named_parameters()), msg=net)
