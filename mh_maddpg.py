@@ -382,8 +382,8 @@ def q_of_proposals(qf, observations, actions, proposals):
     agents = torch.arange(n, device=proposals.device)
     own_weight = qf.fc1.weight[:, -n * act_dim :].unflatten(1, (n, act_dim))[agents, agents]  # W_ii: (n, act_dim, hidden)
     change = torch.bmm((proposals - actions[:, None]).flatten(1, 2), own_weight)  # (n, k * B, hidden)
-    x = F.relu(change.unflatten(1, (k, batch)) + hidden[:, None]).flatten(1, 2)
-    x = F.relu(qf.fc2(x))
+    x = change.unflatten(1, (k, batch)).add_(hidden[:, None]).relu_().flatten(1, 2)  # in place: no (n, k * B, hidden) copies
+    x = qf.fc2(x).relu_()
     return qf.fc3(x).squeeze(-1).unflatten(1, (k, batch))
 
 

@@ -87,7 +87,7 @@ def test_maddpg_products_are_the_hand_derived_ones(update_actor):
 
 
 def q_of_proposals_before(qf, observations, actions, proposals):
-    """mh_*.py's q_of_proposals before issue 29 (commit b486219): every step a new (n, k * B, hidden) tensor."""
+    """mh_*.py's q_of_proposals as it was up to commit d68dd8e: every step a new (n, k * B, hidden) tensor."""
     n, k, batch, act_dim = proposals.shape
     hidden = qf.first_layer(maddpg.joint(observations), maddpg.joint(actions))
     agents = torch.arange(n, device=proposals.device)
