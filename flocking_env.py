@@ -192,7 +192,8 @@ class FlockingCore:
                 f"(env, agent, agent) arrays, more than this machine's {limit:,.1f} GiB: use fewer agents or envs"
             )
         self.off_diag = ~np.eye(n, dtype=bool)
-        self.others = np.nonzero(self.off_diag)[1].reshape(n, n - 1)  # row i: the others of agent i, in index order
+        self.pair_index = np.flatnonzero(self.off_diag).reshape(n, n - 1)  # row i: i n + j for the others j of agent i
+        self.others = self.pair_index % n  # row i: the others of agent i, in index order
         self.offsets = spawn_offsets(n, self.config.spawn_spacing)
         self.rng = np.random.default_rng(seed)
         shape = (self.num_envs, n)
@@ -249,12 +250,11 @@ class FlockingCore:
         state = np.concatenate([self.positions, self.velocities], axis=-1) + 0.0  # (E, n, 4): p_i, v_i
         obs = np.empty((e, n, cfg.obs_dim), dtype=np.float32)
         obs[..., 0:2] = state[..., 2:4]
-        obs[..., 2:4] = (self.targets + 0.0)[:, None, :] - state[..., 0:2]
+        np.subtract((self.targets + 0.0)[:, None, :], state[..., 0:2], out=obs[..., 2:4], casting="same_kind")
         others = obs[..., 4:].reshape(e, n, n - 1, -1)  # (E, n, n-1, 4 or 5), a view
         np.subtract(np.take(state, self.others, axis=1), state[:, :, None, :], out=others[..., :4], casting="same_kind")
         if cfg.sensing_radius is not None:
-            pair_sq = np.take_along_axis(self.pair_sq, self.others[None], axis=2)  # (E, n, n-1)
-            seen = pair_sq <= cfg.sensing_radius**2
+            seen = np.take(self.pair_sq.reshape(e, n * n), self.pair_index, axis=1) <= cfg.sensing_radius**2  # (E, n, n-1)
             others[..., :4] *= seen[..., None]
             others[..., 4] = seen
         return obs
