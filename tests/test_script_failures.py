@@ -4,8 +4,11 @@ machine cannot hold before anything is allocated, non-finite actions stopped bef
 evaluation after the last update. In-process: check_args and check_memory called directly, and a script's main block
 run with runpy (no subprocess: the process itself is not what is tested here)."""
 
+import contextlib
 import dataclasses
 import json
+import os
+import resource
 import time
 from types import SimpleNamespace
 
@@ -18,6 +21,22 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 import flocking_env
 
 SHORT = ["--learning-starts", "200", "--batch-size", "64", "--eval-episodes", "4", "--buffer-size", "1000", "--no-cuda"]
+
+
+@contextlib.contextmanager
+def address_space_limit(headroom=4 * 2**30):
+    """Cap this process's address space a few GiB above what it maps now, so that a regressed memory check fails the
+    test with an allocation error instead of running the machine out of memory."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+    with open("/proc/self/statm") as f:
+        mapped = int(f.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
+    resource.setrlimit(
+        resource.RLIMIT_AS, (min(mapped + headroom, hard) if hard != resource.RLIM_INFINITY else mapped + headroom, hard)
+    )
+    try:
+        yield
+    finally:
+        resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
 
 
 def module_of(name):
@@ -156,7 +175,8 @@ def one_line_exit(result):
 @pytest.mark.parametrize("script", SCRIPTS)
 def test_main_refuses_a_huge_team_at_once(script, tmp_path):
     start = time.process_time()
-    line = one_line_exit(run_main(script, ["--n-agents", "100000", "--no-cuda"], tmp_path))
+    with address_space_limit():
+        line = one_line_exit(run_main(script, ["--n-agents", "100000", "--no-cuda"], tmp_path))
     assert line.startswith(f"{script}: error: this run needs about "), line
     assert time.process_time() - start < 2 and not (tmp_path / "runs").exists()
 
