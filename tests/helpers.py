@@ -4,6 +4,7 @@ for the vec env, an agent-major minibatch, and every script's networks and optim
 
 import contextlib
 import copy
+import gc
 import inspect
 import io
 import os
@@ -73,6 +74,7 @@ def run_main(script, argv, cwd):
                 else:
                     returncode = exit_info.code or 0
     finally:
+        gc.collect()  # the run's globals (its replay buffer among them) are held by reference cycles: free them now
         os.chdir(saved_cwd)
         sys.argv = saved_argv
         sys.modules.update((name, module) for name, module in saved_modules.items() if sys.modules.get(name) is not module)

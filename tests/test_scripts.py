@@ -8,7 +8,9 @@ import importlib
 import json
 import os
 import re
+import sys
 
+import numpy as np
 import pytest
 import torch
 import tyro
@@ -74,8 +76,11 @@ def test_smoke_flocking_save_reload_and_same_seed_same_run(script, tmp_path):
 def test_smoke_mpe2(script, tmp_path):
     kwargs = json.dumps({"continuous_actions": True, "N": 3, "max_cycles": 25})
     argv = [*TINY, "--env-id", "mpe2.simple_spread_v3", "--env-kwargs", kwargs, "--num-envs", "2"]
+    before = os.getcwd(), list(sys.argv), torch.get_num_threads(), torch.get_rng_state(), np.random.get_state()[1]
     result = run_main(script, argv, tmp_path)
     assert result.returncode == 0, result.stderr
+    after = os.getcwd(), list(sys.argv), torch.get_num_threads(), torch.get_rng_state(), np.random.get_state()[1]
+    assert before[:3] == after[:3] and torch.equal(before[3], after[3]) and (before[4] == after[4]).all()  # run_main restores
     assert len(eval_lines(result.stdout)) == 2 and eval_lines(result.stdout)[-1][2] == "nan"
 
 
@@ -171,17 +176,18 @@ def test_de_refuses_global_reward(script):
 # An easy setting: 2 agents, a large target close by, no gusts.
 EASY = {"target_distance_min": 1.0, "target_distance_max": 1.5, "accel_noise": 0.0, "target_radius": 0.6}
 # Each script's short run, by this rule (fixed before the test's pass or fail at these lengths was looked at): the
-# shortest total_timesteps, in steps of 1000, at which every one of seeds 1-5 reaches a success rate >= 0.5 at that
-# length and 1000 steps later, and >= 0.25 1000 steps earlier (measured on this EASY env, learning_starts 2000,
-# evaluated every 1000 steps). A script not listed runs the old 20000.
+# shortest total_timesteps, in steps of 1000, at which every one of seeds 1-3 reaches a success rate >= 0.5 at that
+# length and 1000 steps later, and >= 0.25 1000 steps earlier (on this EASY env, learning_starts 2000, evaluated every
+# 1000 steps up to a cap 1000 above an earlier estimate); a script with no such length under its cap (mh_matd3: seed 2
+# reached 0.53 only at its cap, 13000), or not listed, runs the old 20000.
 LEARNING_STEPS = {
-    "de_maddpg.py": 20000,
-    "de_matd3.py": 20000,
+    "de_maddpg.py": 7000,
+    "de_matd3.py": 10000,
     "maddpg.py": 20000,
-    "matd3.py": 20000,
-    "mh_maddpg.py": 20000,
+    "matd3.py": 9000,
+    "mh_maddpg.py": 9000,
     "mh_matd3.py": 20000,
-    "seac_maddpg.py": 20000,
+    "seac_maddpg.py": 7000,
     "seac_matd3.py": 20000,
 }
 
