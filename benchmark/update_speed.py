@@ -14,8 +14,15 @@ their actor and off-actor steps) relative to maddpg.py's, round-robin so that lo
 
 measures a change instead: DIR is a checkout of the code before it (`git worktree add /tmp/before HEAD~1`), and
 every script whose file differs there (or those named) is timed before and after, round-robin, at n = 3, 4 and 8.
-On a machine busy with other work (training runs), `--clock cpu --threads 1` times this process's CPU time instead of
+On a machine busy with other work (training runs), `--clock cpu --threads 1` times this thread's CPU time instead of
 the elapsed time, which the other processes' turns on the cores inflate.
+
+    python benchmark/update_speed.py --floor [--agents 4 8] [--batch 256 1024] [--products] --threads 1 --clock cpu
+
+times every script's update against its floor: the matrix products it makes (every bmm/baddbmm/mm/addmm of its forward
+and backward passes, recorded from one real update with their shapes and strides), each replayed alone in a loop; Adam,
+the soft updates and the rest are their own columns (docs/maddpg.md says how). One line per script and setting:
+`SCRIPT n=N batch=B update_ms=X floor_ms=Y ratio=R adam_ms=.. soft_ms=.. rest_ms=.. products=K gflop=.. ...`.
 """
 
 import argparse
