@@ -33,6 +33,14 @@ def main():
     if args.n_agents is not None and env_kwargs.get("n_agents", args.n_agents) != args.n_agents:
         parser.error(f"--n-agents {args.n_agents} contradicts the n_agents of --env-kwargs {args.env_kwargs}")
     env_kwargs.setdefault("n_agents", 4 if args.n_agents is None else args.n_agents)
+    if args.episodes < 1 or args.seed < 0:
+        parser.error(f"--episodes must be >= 1 and --seed >= 0, got {args.episodes} and {args.seed}")
+    try:  # the env's own checks, before any work
+        config = flocking_env.FlockingConfig.from_kwargs(**env_kwargs)
+    except (TypeError, ValueError) as err:
+        parser.error(f"--env-kwargs / --n-agents: {err}")
+    if flocking_env.step_memory(args.episodes, config.n_agents) > flocking_env.machine_memory():  # one env per episode
+        parser.error(f"--episodes {args.episodes} of {config.n_agents} agents at once cannot fit this machine's memory")
     print(f"{args.episodes} episodes per policy, seed {args.seed}, env_kwargs {env_kwargs}\n")
     print(
         "| policy | success rate | mean return (per agent) | collisions / episode | episodes with a collision "

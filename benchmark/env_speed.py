@@ -107,6 +107,8 @@ def main():
         parser.error(f"--repeats must be >= 1, got {args.repeats}")
     if args.memory:
         return memory_rows()
+    if flocking_env.step_memory(1024, args.n_agents) > flocking_env.machine_memory():  # the largest row's
+        parser.error(f"--n-agents {args.n_agents}: 1024 environments of it cannot fit this machine's memory")
     from mpe2 import simple_spread_v3
 
     rng = np.random.default_rng(0)

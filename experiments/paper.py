@@ -30,6 +30,9 @@ import runner
 import tyro
 from runner import NO_RECORD, ROOT, Job, job_path, make_logs, old_run_folders, read_record, run_all, run_job, unfinished
 
+sys.path.insert(0, ROOT)
+import flocking_env  # noqa: E402 (the env's own check of --env-kwargs)
+
 # the environment the matrix runs on, chosen by MADDPG's success alone before any MH run on it (docs/flocking_env.md)
 PAPER_DIFFICULTY = '{"n_agents": 8, "sensing_radius": 0.6}'
 
@@ -147,11 +150,18 @@ def check(args):
         errors.append(f"--workers must be positive, got {args.workers}")
     if args.start_within_h is not None and not args.start_within_h > 0:
         errors.append(f"--start-within-h must be positive, got {args.start_within_h}")
+    if args.last < 0 or args.reps < 1 or args.slurm_timeout_min < 1:
+        got = f"{args.last}, {args.reps} and {args.slurm_timeout_min}"
+        errors.append(f"--last must be >= 0, --reps and --slurm-timeout-min >= 1, got {got}")
     try:
         if not isinstance(json.loads(args.env_kwargs), dict):
             errors.append(f"--env-kwargs must be a JSON object, got {args.env_kwargs}")
+        else:  # every run would fail on it: say so once, now
+            flocking_env.FlockingConfig.from_kwargs(**json.loads(args.env_kwargs))
     except json.JSONDecodeError as err:
         errors.append(f"--env-kwargs is not valid JSON ({err.msg}): {args.env_kwargs}")
+    except (TypeError, ValueError) as err:
+        errors.append(f"--env-kwargs: {err}")
     if args.plot and (args.dry_run or args.slurm):
         errors.append("--plot runs nothing: it goes without --dry-run and --slurm")
     if args.plot and not os.path.isdir(args.out):
@@ -260,8 +270,10 @@ def plot_figures(args):
     """Draw FIGURES_DIR/paper_FIG.png for every figure from the logs in OUT and print its two tables, then the paper's
     claims about the figures with their verdicts (claims.py), then what the runs cost (cost_table)."""
     from claims import claims_report  # matplotlib and rliable take seconds to import: only --plot needs them
-    from plot import STD_NOTE, check_commits, complete_runs, draw, final_table, improvement_table, load
+    from plot import STD_NOTE, check_commits, check_figure_path, complete_runs, draw, final_table, improvement_table, load
 
+    for figure in args.figures:
+        check_figure_path(os.path.join(args.figures_dir, f"paper_{figure}.png"), prog="paper.py")
     runs, commits, scripts = load([args.out])
     # only the runs of this matrix (--seeds, --env-kwargs, --total-timesteps) that finished: one in progress,
     # interrupted or failed would cut its configuration's curves and final scores to its length
@@ -272,6 +284,9 @@ def plot_figures(args):
             not_run += 1  # neither record nor log
         elif reason is not None:
             left_out.append(f"{job.name} seed {job.seed} ({reason})")
+        elif job.seed not in runs.get(job.name, {}):
+            why[job.name, job.seed] = "no evaluation line in its log"
+            left_out.append(f"{job.name} seed {job.seed} ({why[job.name, job.seed]})")
     left_out += [
         f"{name} seed {seed} (not a run of this matrix)" for name in runs for seed in runs[name] if (name, seed) not in why
     ]

@@ -54,7 +54,10 @@ def load(folders):
     for folder in folders:
         for path in sorted(glob.glob(os.path.join(folder, "logs", "*__*.log"))):
             name, seed = os.path.basename(path)[: -len(".log")].rsplit("__", 1)
-            text = open(path).read()
+            if not (seed.isdigit() and os.path.isfile(path)):  # not a run's log (NAME__SEED.log): a copy, a folder
+                continue
+            with open(path, errors="replace") as f:  # a damaged byte must not hide the run's other lines
+                text = f.read()
             rows = [tuple(float(x) for x in m.groups()) for m in EVAL_LINE.finditer(text)]
             if rows:
                 runs[name][int(seed)] = np.array(rows)
@@ -72,7 +75,19 @@ def records_without_logs(folders, names=None):
     return [
         f"left out: {p.removesuffix('.json')}.log is missing (its record is there)"
         for p in paths
-        if not os.path.exists(p.removesuffix(".json") + ".log")
+        if not os.path.isfile(p.removesuffix(".json") + ".log")
+    ]
+
+
+def logs_without_evaluations(folders, runs, names=None):
+    """Notes on the run logs logs/NAME__SEED.log (of names, default all) under folders in which load found no
+    evaluation line (runs as load gives them): a run that has not evaluated yet, or a damaged log; not drawn."""
+    paths = [path for folder in folders for path in sorted(glob.glob(os.path.join(folder, "logs", "*__*.log")))]
+    runs_of = [os.path.basename(path)[: -len(".log")].rsplit("__", 1) for path in paths]
+    return [
+        f"left out: {path} has no evaluation line (not evaluated yet, or damaged)"
+        for path, (name, seed) in zip(paths, runs_of)
+        if seed.isdigit() and os.path.isfile(path) and int(seed) not in runs.get(name, {}) and name in (names or [name])
     ]
 
 
@@ -301,6 +316,21 @@ def symlog_scale(ax, linthresh=0.1):
     ax.set_yticks([], minor=True)
 
 
+def check_figure_path(out, prog="plot.py"):
+    """Exit with one line, before any work, when a figure cannot be saved to out: a format matplotlib does not write
+    (it names the format by the extension), a folder, or a parent that is not a folder."""
+    formats = matplotlib.figure.Figure().canvas.get_supported_filetypes()
+    extension = os.path.splitext(out)[1].lstrip(".").lower()
+    parent = os.path.dirname(os.path.abspath(out))
+    while not os.path.exists(parent):  # the first existing folder above it: draw creates the rest
+        parent = os.path.dirname(parent)
+    if extension not in formats:
+        raise SystemExit(f"{prog}: error: {out}: a figure's file name ends in one of .{', .'.join(sorted(formats))}")
+    if os.path.isdir(out) or not os.path.isdir(parent):
+        where = "a folder is there" if os.path.isdir(out) else f"{parent} is not a folder"
+        raise SystemExit(f"{prog}: error: cannot write the figure {out}: {where}")
+
+
 def draw(runs, out, title="", references=(), labels=None, reps=2000):
     """Save to out the success-rate and return curves of every run name: IQM over seeds and a 95% CI band."""
     labels = labels or {}
@@ -314,9 +344,8 @@ def draw(runs, out, title="", references=(), labels=None, reps=2000):
                 steps, points[name], label=f"{labels.get(name, name)} ({len(seeds)} seed{'s' * (len(seeds) > 1)})"
             )
             ax.fill_between(steps, cis[name][0], cis[name][1], color=line.get_color(), alpha=0.2)
-    for reference in references:
-        label, _, value = reference.rpartition("=")
-        ax_s.axhline(float(value), color="grey", linestyle="--", linewidth=1, label=label)
+    for label, value in references:
+        ax_s.axhline(value, color="grey", linestyle="--", linewidth=1, label=label)
     fifth_root_scale(ax_s)
     ax_s.set_ylim(0, 1)
     symlog_scale(ax_r)
@@ -352,13 +381,26 @@ def main():
     parser.add_argument("--allow-mixed-commits", action="store_true", help="plot logs that record different git commits")
     parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples behind every confidence interval")
     args = parser.parse_args()
+    references = [reference.rpartition("=")[::2] for reference in args.reference]
+    try:
+        references = [(label, float(value)) for label, value in references]
+    except ValueError:
+        references = []
+    if args.reps < 1 or args.last < 0:
+        raise SystemExit(f"plot.py: error: --reps must be >= 1 and --last >= 0, got {args.reps} and {args.last}")
+    if len(references) != len(args.reference) or not all(0 <= value <= 1 for _, value in references):
+        raise SystemExit(f"plot.py: error: --reference takes LABEL=SUCCESS_RATE, a rate in [0, 1]: {' '.join(args.reference)}")
+    check_figure_path(args.out)
     runs, commits, scripts = load(args.folders)
+    if not runs:
+        raise SystemExit(f"plot.py: error: no evaluation logs under {', '.join(f'{f}/logs' for f in args.folders)}")
+    if args.names is not None and not set(args.names) & set(runs):
+        raise SystemExit(f"plot.py: error: --names: no runs of {' '.join(args.names)} (have: {', '.join(runs)})")
     if args.names is not None:
         runs = {name: runs[name] for name in args.names if name in runs}
-    if not runs:
-        raise SystemExit(f"no evaluation logs under {args.folders}")
+    unread = logs_without_evaluations(args.folders, runs, args.names)
     runs, left_out = complete_runs(runs)
-    left_out = records_without_logs(args.folders, args.names) + left_out
+    left_out = records_without_logs(args.folders, args.names) + unread + left_out
     note = check_commits({name: {s: commits[name][s] for s in runs[name]} for name in runs}, args.allow_mixed_commits, scripts)
     lines = final_table(runs, args.last, args.reps)
     if args.improvement_of is not None:
@@ -368,7 +410,7 @@ def main():
     if left_out:
         print("\n".join(left_out) + "\n")
     print("\n".join(lines))
-    draw(runs, args.out, args.title, args.reference, reps=args.reps)
+    draw(runs, args.out, args.title, references, reps=args.reps)
     what = f"final = mean of each run's last {args.last} evaluations" if args.last else "the mean of all evaluations"
     print(f"\n{what}; {STD_NOTE}; {note}; figure: {args.out}")
 

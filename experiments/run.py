@@ -6,7 +6,9 @@ Each run is `python SCRIPT --seed S --no-cuda [its own flags] [extra args]` in O
 OUT/runs/ and its console output in OUT/logs/NAME__S.log (NAME: the script's --exp-name, else its file name without .py),
 whose first lines are the command and the git commit it ran at ("+dirty" when the work tree had uncommitted changes).
 A script may carry its own flags after a colon, quoted: "mh_maddpg.py:--no-selectivity --exp-name mh_maddpg_no_selectivity";
-everything after a lone `--` goes to every run (e.g. `-- --total-timesteps 100000`). The runs go through
+everything after a lone `--` goes to every run (e.g. `-- --total-timesteps 100000`). The runner sets each run's seed,
+and its name only through the script's own --exp-name (a --seed or an --exp-name among the extra args is refused: the
+runs would all be one seed, or one name, logged under others). The runs go through
 experiments/runner.py, as experiments/paper.py's do: a run that ends writes OUT/logs/NAME__S.json (command, exit code,
 wall time, git commit, start time), a rerun of the same command skips the runs that exited 0 with the same flags and
 redoes the others, a lock keeps two invocations on one OUT from running a run twice, and Ctrl-C stops the runs going. A
@@ -40,9 +42,20 @@ def parser():
     return p
 
 
+# the training scripts run.py runs: the repository's top-level scripts but the environment's module
+SCRIPTS = sorted(f for f in os.listdir(ROOT) if f.endswith(".py") and f != "flocking_env.py")
+
+
+def set_by_runner(flags):
+    """The first of flags that sets what the runner sets itself, --seed or --exp-name (in either form), or ""."""
+    return next((f.split("=")[0] for f in flags if f.split("=")[0] in ("--seed", "--exp-name")), "")
+
+
 def make_jobs(args, extra):
     """The runs, in the order they start; exits with one line on a bad script spec, seed or count."""
     errors, specs = [], []
+    if set_by_runner(extra):  # every run would get the same seed or name, logged under the runner's
+        errors.append(f"extra args: {set_by_runner(extra)} is the runner's to set (--seeds; a script's own --exp-name)")
     for spec in args.scripts:
         script, _, own = spec.partition(":")
         try:
@@ -50,10 +63,12 @@ def make_jobs(args, extra):
         except ValueError as err:  # an unclosed quote
             errors.append(f"--scripts {spec!r}: {err}")
             continue
+        flags = [part for flag in flags for part in (flag.split("=", 1) if flag.startswith("--exp-name=") else [flag])]
         name = next((flags[i + 1] for i, f in enumerate(flags[:-1]) if f == "--exp-name"), os.path.basename(script)[:-3])
-        if not (script.endswith(".py") and os.path.isfile(os.path.join(ROOT, script))):
-            known = ", ".join(f for f in sorted(os.listdir(ROOT)) if f.endswith(".py"))
-            errors.append(f"--scripts: no script {script} in {ROOT} (there: {known})")
+        if script not in SCRIPTS:
+            errors.append(f"--scripts: no training script {script} in {ROOT} (there: {', '.join(SCRIPTS)})")
+        elif "--seed" in set_by_runner(flags):
+            errors.append(f"--scripts {spec!r}: --seed is the runner's to set (--seeds)")
         elif "/" in name:
             errors.append(f"--scripts {spec!r}: a run name has no /, got {name}")
         elif name in [other for other, _, _ in specs]:

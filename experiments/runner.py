@@ -114,7 +114,7 @@ def unfinished(out, job):
         return f"failed or interrupted (exit {record['exit_code']})"
     if result_flags(record["command"]) != result_flags(job.command):
         return "other flags"
-    return None if os.path.exists(job_path(out, job, "log")) else "log missing"
+    return None if os.path.isfile(job_path(out, job, "log")) else "log missing"
 
 
 def old_run_folders(out, job):

@@ -43,9 +43,11 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", help="glob of run folders (quote it)")
     parser.add_argument("--tags", nargs="+", default=["mh/alpha", "mh/gate_open_fraction", "mh/help_loss"])
-    parser.add_argument("--points", type=int, default=6)
+    parser.add_argument("--points", type=int, default=6, help="logged steps per tag, evenly spaced (at most all of them)")
     parser.add_argument("--window", nargs=2, type=int, metavar=("START", "END"), help="pooled median over these steps")
     args = parser.parse_args()
+    if args.points < 1 or (args.window is not None and args.window[0] > args.window[1]):
+        sys.exit(f"tb_summary.py: error: --points must be >= 1 and --window START <= END, got {args.points} and {args.window}")
     runs = sorted(glob.glob(args.runs))
     if not runs:
         parser.error(f"no run folder matches {args.runs}")
@@ -75,7 +77,8 @@ def main():
             if tag not in events.Tags()["scalars"]:
                 continue
             scalars = events.Scalars(tag)
-            picks = [scalars[round(k * (len(scalars) - 1) / max(args.points - 1, 1))] for k in range(args.points)]
+            points = min(args.points, len(scalars))  # more would repeat values
+            picks = [scalars[round(k * (len(scalars) - 1) / max(points - 1, 1))] for k in range(points)]
             print(f"  {tag:26s} " + "  ".join(f"{s.step // 1000}k: {s.value:.3g}" for s in picks))
 
 

@@ -330,7 +330,7 @@ def test_run_py_runs_every_script_and_seed_with_its_flags_and_the_extra_args_and
         (["--scripts", "maddpg.py", "--workers", "0"], "--workers and --threads must be positive, got 0 and None"),
         (["--scripts", "maddpg.py", "--threads", "-1"], "--workers and --threads must be positive, got 2 and -1"),
         (["--scripts", "maddpg.py:--exp-name 'x"], '--scripts "maddpg.py:--exp-name \'x": No closing quotation'),
-        (["--scripts", "nope.py"], "--scripts: no script nope.py in "),
+        (["--scripts", "nope.py"], "--scripts: no training script nope.py in "),
         (["--scripts", "maddpg.py", "maddpg.py"], "--scripts: two runs named maddpg (give one its own --exp-name)"),
         (["--scripts", "maddpg.py:--exp-name a/b"], "--scripts 'maddpg.py:--exp-name a/b': a run name has no /, got a/b"),
         (["--scripts", "maddpg.py", "--seeds", "1", "1"], "--seeds must differ and lie in [0, 2**31), got 1 1"),
