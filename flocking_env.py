@@ -14,8 +14,9 @@ environment card: every constant, every reward term, the observation layout, the
 
 Agents are 2-D double-integrator points. Each step (semi-implicit Euler, dt), with w ~ N(0, accel_noise^2 I) a gust:
     a = a_max * clip(action, -1, 1) + w;  v <- (1 - damping dt) v + a dt;  v <- v * min(1, v_max / |v|);  p <- p + v dt
-Out-of-bound actions are clipped to [-1, 1]; actions of the wrong shape, NaN or inf raise ValueError. Agents do not
-bounce off each other: a contact is only counted and penalised.
+Out-of-bound actions are clipped to [-1, 1]; actions of the wrong shape, NaN, inf, complex numbers, strings or objects,
+and actions for unknown agents raise ValueError. Agents do not bounce off each other: a contact is only counted and
+penalised. A step's memory grows as E n^2 (`step_memory`); a team that cannot fit the machine is refused at once.
 """
 
 import dataclasses
