@@ -160,7 +160,10 @@ def real_array(values, what, dtype=np.float64):
     except ValueError:
         raise ValueError(f"{what} must be an array of numbers, got a ragged sequence") from None
     if array.dtype == object and all(isinstance(v, numbers.Real) for v in array.flat):
-        array = np.array(array.tolist(), dtype=np.float64)  # Python ints beyond int64
+        try:
+            array = np.array(array.tolist(), dtype=np.float64)  # Python ints beyond int64
+        except OverflowError:
+            raise ValueError(f"{what} must be finite, got an integer too large for a float") from None
     if array.dtype.kind not in "biuf":
         kind = {"c": "complex", "U": "string", "S": "bytes", "O": "object"}.get(array.dtype.kind, "non-numeric")
         shown = f": {array}" if array.size <= 8 else ""
