@@ -183,12 +183,12 @@ EASY = {"target_distance_min": 1.0, "target_distance_max": 1.5, "accel_noise": 0
 LEARNING_STEPS = {
     "de_maddpg.py": 7000,
     "de_matd3.py": 10000,
-    "maddpg.py": 20000,
+    "maddpg.py": 6000,
     "matd3.py": 9000,
     "mh_maddpg.py": 9000,
     "mh_matd3.py": 20000,
     "seac_maddpg.py": 7000,
-    "seac_matd3.py": 20000,
+    "seac_matd3.py": 7000,
 }
 
 
