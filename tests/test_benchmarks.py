@@ -1,4 +1,4 @@
-"""benchmark/update_speed.py's before/after mode runs and refuses bad input with one line (no timing is asserted:
+"""benchmark/update_speed.py's before/after and --floor modes run and refuse bad input with one line (no timing is asserted:
 a performance claim comes from the benchmark's printed numbers, not from a test)."""
 
 import os
