@@ -42,7 +42,8 @@ def parser():
     return p
 
 
-# the training scripts run.py runs: the repository's top-level scripts but the environment's module
+# the repository's training scripts: its top-level scripts but the environment's module (a script outside the
+# repository, a variant of one's own, runs too)
 SCRIPTS = sorted(f for f in os.listdir(ROOT) if f.endswith(".py") and f != "flocking_env.py")
 
 
@@ -65,7 +66,9 @@ def make_jobs(args, extra):
             continue
         flags = [part for flag in flags for part in (flag.split("=", 1) if flag.startswith("--exp-name=") else [flag])]
         name = next((flags[i + 1] for i, f in enumerate(flags[:-1]) if f == "--exp-name"), os.path.basename(script)[:-3])
-        if script not in SCRIPTS:
+        path = os.path.realpath(os.path.join(ROOT, script))
+        inside = os.path.commonpath([path, os.path.realpath(ROOT)]) == os.path.realpath(ROOT)
+        if not (path.endswith(".py") and os.path.isfile(path)) or (inside and os.path.relpath(path, ROOT) not in SCRIPTS):
             errors.append(f"--scripts: no training script {script} in {ROOT} (there: {', '.join(SCRIPTS)})")
         elif "--seed" in set_by_runner(flags):
             errors.append(f"--scripts {spec!r}: --seed is the runner's to set (--seeds)")

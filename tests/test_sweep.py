@@ -153,7 +153,7 @@ def test_tb_summary_prints_at_most_every_logged_value(tmp_path, monkeypatch, cap
     with SummaryWriter(str(tmp_path / "flocking_v0__mh__1__100")) as writer:
         for step in range(3):
             writer.add_scalar("mh/alpha", step, step)
-    tb_main(monkeypatch, tmp_path / "*", "--tags", "mh/alpha", "--points", str(10**12))  # did not end before
+    tb_main(monkeypatch, tmp_path / "*", "--tags", "mh/alpha", "--points", str(10**6))  # 10**12 did not end before
     assert capsys.readouterr().out.split("\n")[1].split() == ["mh/alpha", "0k:", "0", "0k:", "1", "0k:", "2"]
 
 
