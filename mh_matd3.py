@@ -260,10 +260,9 @@ def check_memory(args, device):
         "networks": 4 * 5 * (2 * critic + actor),  # weights, targets, gradients, Adam's two moments
         "minibatch": 4 * 4 * n * args.batch_size * n * (obs_dim + act_dim),  # observations, next ones, actions (x2)
     }
-    # the flocking envs hold about 96 bytes per (episode, agent, other agent): distances, masks, the link graph's
-    # products, and the observations' 4 entries per other agent in float64 and float32
+    # the flocking envs' pairwise (episode, agent, other agent) arrays at a step's peak, as the env itself estimates them
     episodes = args.num_envs + args.eval_episodes + final_episodes
-    parts["envs"] = 96 * episodes * n * n if args.env_id in (flocking_env.ENV_ID, "flocking_env") else 0
+    parts["envs"] = flocking_env.step_memory(episodes, n) if args.env_id in (flocking_env.ENV_ID, "flocking_env") else 0
     learner = parts["replay buffer"] + parts["networks"] + parts["minibatch"]
     if device.type == "cuda":
         fits = {"memory": (parts["envs"], flocking_env.machine_memory(), "this machine")}
@@ -305,14 +304,14 @@ class QNetwork(nn.Module):
         self.fc3 = StackedLinear(n, 64, 1)
 
     def forward(self, x, a):
-        x = F.relu(self.first_layer(x, a))
-        x = F.relu(self.fc2(x))
+        x = F.relu(self.first_layer(x, a), inplace=True)
+        x = F.relu(self.fc2(x), inplace=True)
         return self.fc3(x).squeeze(-1)
 
     def first_layer(self, x, a):
         """fc1 on [x, a], in two parts: a pass that needs gradients only for a (the actors') skips x's wide part."""
         split = x.shape[-1]
-        return torch.baddbmm(self.fc1.bias, x, self.fc1.weight[:, :split]) + torch.bmm(a, self.fc1.weight[:, split:])
+        return torch.baddbmm(self.fc1.bias, x, self.fc1.weight[:, :split]).add_(torch.bmm(a, self.fc1.weight[:, split:]))
 
 
 class Actor(nn.Module):
@@ -329,8 +328,8 @@ class Actor(nn.Module):
         self.register_buffer("action_bias", ((high + low) / 2.0)[:, None, :])
 
     def forward(self, x):
-        x = F.relu(self.fc1(x))
-        x = F.relu(self.fc2(x))
+        x = F.relu(self.fc1(x), inplace=True)
+        x = F.relu(self.fc2(x), inplace=True)
         x = torch.tanh(self.fc_mu(x))
         return x * self.action_scale + self.action_bias
 
@@ -351,8 +350,8 @@ class ExpectedActor(nn.Module):
         self.register_buffer("action_bias", ((high + low) / 2.0)[others][:, None])
 
     def forward(self, x):
-        x = F.relu(self.fc1(x))
-        x = F.relu(self.fc2(x))
+        x = F.relu(self.fc1(x), inplace=True)
+        x = F.relu(self.fc2(x), inplace=True)
         x = torch.tanh(self.fc_mu(x)).unflatten(-1, self.action_scale.shape[-2:])
         return x * self.action_scale + self.action_bias
 
