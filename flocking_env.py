@@ -19,6 +19,7 @@ and actions for unknown agents raise ValueError. Agents do not bounce off each o
 penalised. A step's memory grows as E n^2 (`step_memory`); a team that cannot fit the machine is refused at once.
 """
 
+import contextlib
 import dataclasses
 import importlib
 import json
@@ -625,12 +626,15 @@ def make_vec_env(env_id=ENV_ID, num_envs=1, seed=None, env_kwargs=None):
         raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
     if env_id in (ENV_ID, "flocking_env"):
         return FlockingVecEnv(num_envs, seed, **env_kwargs)
+    module_path = isinstance(env_id, str) and all(part.isidentifier() for part in env_id.split("."))  # not '', '.x'
     try:
-        module = importlib.import_module(env_id)
+        module = importlib.import_module(env_id) if module_path else None
     except ImportError:
+        module = None
+    if module is None:
         raise ValueError(
             f"unknown env id {env_id!r}: use {ENV_ID!r} or an importable module path such as 'mpe2.simple_spread_v3'"
-        ) from None
+        )
     if not callable(getattr(module, "parallel_env", None)):
         raise ValueError(f"env id {env_id!r}: module has no parallel_env() function")
     try:
@@ -715,13 +719,17 @@ def evaluate_policy(policy, episodes, seed=0, **env_kwargs):
 
 
 def save_video(frames, path, fps=10):
-    """Write a list of RGB frames to path: .gif (Pillow) or .mp4 (imageio-ffmpeg)."""
+    """Write a list of RGB frames to path: .gif (Pillow) or .mp4 (imageio-ffmpeg). Encoded in memory, then written, so
+    that a failed write (a full disk) is this function's OSError, not an error an encoder's cleanup drops."""
     import imageio.v2 as imageio
 
-    if str(path).lower().endswith(".gif"):
-        imageio.mimsave(path, frames, duration=1000 / fps, loop=0)
+    extension = os.path.splitext(str(path))[1].lower()
+    if extension == ".gif":
+        data = imageio.mimwrite("<bytes>", frames, format=extension, duration=1000 / fps, loop=0)
     else:
-        imageio.mimsave(path, frames, fps=fps)
+        data = imageio.mimwrite("<bytes>", frames, format=extension, fps=fps)
+    with open(path, "wb") as f:
+        f.write(data)
 
 
 POLICIES = {"potential_field": potential_field_policy, "greedy": greedy_policy, "random": random_policy}
@@ -747,6 +755,8 @@ def main(argv=None):
         env_ = parallel_env(n_agents=args.n_agents, render_mode="rgb_array")
     except ValueError as err:  # a team too large for the machine's memory
         parser.error(str(err))
+    if os.path.exists(args.out) and not os.path.isfile(args.out):  # a device such as /dev/full, a pipe or a folder
+        parser.error(f"cannot write --out {args.out}: {'is a folder' if os.path.isdir(args.out) else 'not a regular file'}")
     existed = os.path.lexists(args.out)
     try:  # before the episode: a file that cannot be created is refused now, not after the work
         open(args.out, "ab").close()
@@ -772,11 +782,16 @@ def main(argv=None):
             visited = (np.all(stack == (30, 80, 200), axis=-1) | np.all(stack == (220, 30, 30), axis=-1)).any(axis=0)
             picture = frames[-1].copy()  # the last frame over the agents' paths
             picture[visited & np.all(picture == 255, axis=-1)] = (185, 200, 240)
-            imageio.imwrite(args.out, picture)
+            data = imageio.imwrite("<bytes>", picture, format=".png")
+            with open(args.out, "wb") as f:
+                f.write(data)
         else:
             save_video(frames, args.out)
     except OSError as err:  # e.g. the disk filled up during the episode
-        parser.exit(1, f"flocking_env.py: error: cannot write --out {args.out}: {err}\n")
+        if not existed:  # no truncated picture left behind
+            with contextlib.suppress(OSError):
+                os.remove(args.out)
+        parser.exit(1, f"flocking_env.py: error: cannot write --out {args.out}: {err.strerror or err}\n")
     print(f"wrote {args.out}")
 
 

@@ -373,8 +373,9 @@ def test_vec_env_autoreset_final_obs_and_episode_stats():
 def test_vec_env_json_kwargs_and_bad_ids():
     env = flocking_env.make_vec_env("flocking_v0", 2, 0, json.dumps({"n_agents": 3}))
     assert env.n_agents == 3
-    with pytest.raises(ValueError, match="unknown env id"):
-        flocking_env.make_vec_env("no_such_module_xyz", 1)
+    for env_id in ["no_such_module_xyz", "", ".", ".flocking_env", "mpe2..x", "a b", None, 5]:  # importlib: ValueError...
+        with pytest.raises(ValueError, match=f"unknown env id {env_id!r}: use 'flocking_v0'"):
+            flocking_env.make_vec_env(env_id, 1)
     with pytest.raises(ValueError, match="not valid JSON"):
         flocking_env.make_vec_env("flocking_v0", 1, 0, "{n_agents: 3")
     with pytest.raises(ValueError, match="JSON object"):
@@ -497,11 +498,13 @@ def test_actions_for_unknown_agents_are_refused():
         (["--out", "/nonexistent/x.png"], "cannot write --out /nonexistent/x.png: No such file or directory"),
         (["--out", "/proc/e.gif"], "cannot write --out /proc/e.gif:"),
         (["--out", "{tmp}"], "--out must end in .gif, .mp4 or .png"),
-        (["--out", "{tmp}/folder.gif"], "folder.gif: Is a directory"),
+        (["--out", "{tmp}/folder.gif"], "folder.gif: is a folder"),
+        (["--out", "{tmp}/full.png"], "full.png: not a regular file"),  # a link to /dev/full: every write fails
     ],
 )
 def test_the_render_cli_refuses_bad_input_in_one_line_before_the_episode(argv, message, tmp_path, monkeypatch, capsys):
     (tmp_path / "folder.gif").mkdir()
+    (tmp_path / "full.png").symlink_to("/dev/full")
     argv = [a.format(tmp=tmp_path) for a in argv]
     monkeypatch.setattr(sys, "argv", ["flocking_env.py", *argv])
     monkeypatch.chdir(tmp_path)
@@ -510,7 +513,23 @@ def test_the_render_cli_refuses_bad_input_in_one_line_before_the_episode(argv, m
     out, err = capsys.readouterr()
     assert exit_.value.code != 0 and out == ""  # refused before the episode ran (it prints a summary)
     assert err.strip().splitlines()[-1].startswith("flocking_env.py: error: ") and message in err.strip().splitlines()[-1]
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["folder.gif"]  # nothing written, no probe file left
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["folder.gif", "full.png"]  # nothing written, no probe left
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full")
+@pytest.mark.parametrize("name", ["e.png", "e.gif", "e.mp4"])
+def test_the_render_cli_reports_a_write_that_fails_after_the_episode_in_one_line(name, tmp_path, monkeypatch, capsys):
+    (tmp_path / name).symlink_to("/dev/full")  # taken for a regular file below: a disk that fills up during the episode
+    isfile = os.path.isfile
+    monkeypatch.setattr(os.path, "isfile", lambda path: path == name or isfile(path))
+    monkeypatch.setattr(sys, "argv", ["flocking_env.py", "--out", name])
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(flocking_env, "parallel_env", functools.partial(flocking_env.FlockingParallelEnv, max_cycles=3))
+    with pytest.raises(SystemExit) as exit_:
+        flocking_env.main()
+    out, err = capsys.readouterr()
+    assert exit_.value.code == 1 and "wrote" not in out
+    assert err.strip().splitlines() == [f"flocking_env.py: error: cannot write --out {name}: No space left on device"]
 
 
 def test_the_render_cli_writes_a_picture(tmp_path, monkeypatch, capsys):
