@@ -173,8 +173,10 @@ def check_args(args):
         refuse("eval_only", "needs --load-model PATH")
     if args.load_model is not None and os.path.isdir(args.load_model):
         refuse("load_model", f"{args.load_model} is a folder, not a model file")
-    elif args.load_model is not None and not os.path.isfile(args.load_model):
+    elif args.load_model is not None and not os.path.exists(args.load_model):
         refuse("load_model", f"no such file {args.load_model}")
+    elif args.load_model is not None and not os.path.isfile(args.load_model):  # a FIFO would block, a device never end
+        refuse("load_model", f"{args.load_model} is not a regular file")
     try:
         env_kwargs = json.loads(args.env_kwargs)
     except json.JSONDecodeError as err:
@@ -632,8 +634,8 @@ def load_checkpoint(path, networks, args, envs, device):
         with warnings.catch_warnings():  # torch warns in two lines about a plain pickle's protocol: the refusal says it all
             warnings.simplefilter("ignore", UserWarning)
             checkpoint = torch.load(path, map_location=device, weights_only=True)
-    except pickle.UnpicklingError as err:
-        if "weights_only" in str(err) or "Weights only" in str(err):
+    except pickle.UnpicklingError as err:  # the weights-only unpickler: a global it will not import, or no pickle at all
+        if "Unsupported global" in str(err) or "GLOBAL" in str(err):
             fail("it holds objects other than weights and plain values; refusing to unpickle them")
         fail("not a torch model file")
     except Exception:  # torch raises RuntimeError, EOFError, ValueError, ... on damaged archives
@@ -648,8 +650,12 @@ def load_checkpoint(path, networks, args, envs, device):
         fail(f"saved for {describe(**(dict.fromkeys(wanted, '?') | saved))}, but this run has {describe(**wanted)}")
     try:
         for name, network in networks.items():
+            for key, tensor in network.state_dict().items():  # load_state_dict would cast another dtype (complex: a warning)
+                saved_tensor = checkpoint[name].get(key)
+                if isinstance(saved_tensor, torch.Tensor) and saved_tensor.dtype != tensor.dtype:
+                    fail(f"damaged: {name} {key} is {saved_tensor.dtype}, not {tensor.dtype}")
             network.load_state_dict(checkpoint[name])
-    except (KeyError, RuntimeError) as err:
+    except (KeyError, RuntimeError, TypeError, AttributeError) as err:  # keys, shapes, or not a dict of tensors
         fail(f"its weights do not fit this script's networks ({type(err).__name__}: {str(err).splitlines()[0]})")
     for name, network in networks.items():
         for key, tensor in network.state_dict().items():
@@ -703,6 +709,15 @@ if __name__ == "__main__":
     q_optimizer = optim.Adam(qf1.parameters(), lr=args.critic_learning_rate, fused=True)
     actor_optimizer = optim.Adam(actor.parameters(), lr=args.actor_learning_rate, fused=True)
 
+    # TRY NOT TO MODIFY: the output folders, made before any evaluation or update: a file in the way stops the run now
+    folders = [f"videos/{run_name}"] if args.capture_video else []
+    folders += [] if args.eval_only else [f"runs/{run_name}"]  # the logs, the saved model
+    for folder in folders:
+        try:
+            os.makedirs(folder, exist_ok=True)
+        except OSError as err:
+            sys.exit(f"{os.path.basename(__file__)}: error: cannot create {folder} ({err.strerror})")
+
     if args.eval_only:
         try:
             eval_return, eval_success, frames = evaluate(actor, eval_envs, device, eval_seed, args.capture_video)
@@ -710,7 +725,6 @@ if __name__ == "__main__":
             sys.exit(f"{os.path.basename(__file__)}: error: --load-model {args.load_model}: its actors give {err}")
         print(f"eval_only: {args.eval_episodes} episodes, eval_return={eval_return:.2f}, eval_success_rate={eval_success:.2f}")
         if args.capture_video:
-            os.makedirs(f"videos/{run_name}", exist_ok=True)
             flocking_env.save_video(frames, f"videos/{run_name}/eval.gif")
             print(f"video saved to videos/{run_name}/eval.gif")
         sys.exit(0)
@@ -804,7 +818,6 @@ if __name__ == "__main__":
                     f"eval_success_rate={eval_success:.2f}"
                 )
                 if args.capture_video:
-                    os.makedirs(f"videos/{run_name}", exist_ok=True)
                     flocking_env.save_video(frames, f"videos/{run_name}/eval_{global_step}.gif")
                     print(f"video saved to videos/{run_name}/eval_{global_step}.gif")
                 if learning_start is not None and global_step > learning_start[1]:  # once, at the training speed so far

@@ -7,6 +7,7 @@ import io
 import json
 import os
 import pickle
+import random
 
 import pytest
 import torch
@@ -66,6 +67,7 @@ def test_load_model_refuses_bad_files_with_one_line(script, saved_models, tmp_pa
         "empty": (b"", "empty"),
         "truncated": (good[: len(good) // 2], "truncated or corrupt"),
         "text": (b"these are not the weights you are looking for\n" * 20, "not a torch model file"),
+        "bytes": (random.Random(0).randbytes(4096), "not a torch model file"),  # the unpickler's error is not a global's
         "tensor": (None, "not a model saved by --save-model"),
         "code": (None, "refusing to unpickle"),
     }
@@ -78,6 +80,19 @@ def test_load_model_refuses_bad_files_with_one_line(script, saved_models, tmp_pa
         else:
             path.write_bytes(content)
         assert reason in load_error(script, path), name
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_load_model_refuses_weights_of_another_type_or_not_a_dict(script, saved_models, tmp_path):
+    checkpoint = torch.load(saved_models[script])
+    path = tmp_path / "damaged.cleanrl_model"
+    torch.save(checkpoint | {"actor": 5}, path)
+    assert "its weights do not fit this script's networks (" in load_error(script, path)
+    # load_state_dict would cast them: complex weights lose their imaginary part (with a warning), integers load silently
+    for dtype in (torch.complex64, torch.int64, torch.float64):
+        actor = dict(checkpoint["actor"]) | {"fc1.weight": checkpoint["actor"]["fc1.weight"].to(dtype)}
+        torch.save(checkpoint | {"actor": actor}, path)
+        assert load_error(script, path).endswith(f": damaged: actor fc1.weight is {dtype}, not torch.float32")
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
@@ -96,7 +111,7 @@ def test_load_model_refuses_non_finite_weights(script, saved_models, tmp_path):
 def test_a_plain_pickle_is_refused_in_one_line_without_torch_warnings(script, tmp_path, recwarn, capsys):
     path = tmp_path / "payload.pkl"
     path.write_bytes(pickle.dumps({"signature": {}, "actor": Payload()}))
-    assert "refusing to unpickle" in load_error(script, path)
+    assert load_error(script, path).endswith(": not a torch model file")  # torch reads no pickle of its own in it
     assert not recwarn.list and capsys.readouterr() == ("", "")
 
 

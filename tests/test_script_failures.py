@@ -8,6 +8,7 @@ import contextlib
 import dataclasses
 import json
 import os
+import re
 import resource
 import time
 from types import SimpleNamespace
@@ -122,6 +123,10 @@ def test_names_and_env_arguments(name, tmp_path):
     assert message == "--n-agents (5) conflicts with --env-kwargs' n_agents (3): give it once"
     accepts(module, ["--n-agents", "3", "--env-kwargs", '{"n_agents": 3}'])
     assert refusal(module, ["--load-model", str(tmp_path)]) == f"--load-model {tmp_path} is a folder, not a model file"
+    os.mkfifo(tmp_path / "fifo")  # open() would wait for a writer
+    for path in (tmp_path / "fifo", "/dev/null"):
+        assert refusal(module, ["--load-model", str(path)]) == f"--load-model {path} is not a regular file"
+    assert refusal(module, ["--load-model", str(tmp_path / "none")]) == f"--load-model no such file {tmp_path / 'none'}"
     assert refusal(module, ["--final-eval-episodes", "0"]) == "--final-eval-episodes must be > 0, got 0"
 
 
@@ -179,6 +184,18 @@ def test_main_refuses_a_huge_team_at_once(script, tmp_path):
         line = one_line_exit(run_main(script, ["--n-agents", "100000", "--no-cuda"], tmp_path))
     assert line.startswith(f"{script}: error: this run needs about "), line
     assert time.process_time() - start < 2 and not (tmp_path / "runs").exists()
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_a_file_in_the_way_of_an_output_folder_stops_the_run_before_it_trains(script, tmp_path):
+    argv = [*SHORT, "--total-timesteps", "3000", "--eval-frequency", "1000"]  # a late check: 800 updates first
+    for folder, flags in (("videos", ["--capture-video"]), ("runs", [])):
+        (tmp_path / folder).write_text("a file, not a folder")
+        start = time.process_time()
+        line = one_line_exit(run_main(script, [*argv, *flags], tmp_path))
+        assert re.fullmatch(rf"{script}: error: cannot create {folder}/[^ ]+ \(Not a directory\)", line), line
+        assert time.process_time() - start < 2  # no step trained
+        (tmp_path / folder).unlink()
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
