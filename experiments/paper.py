@@ -10,7 +10,9 @@ share it (MADDPG is Fig. 2's baseline and Fig. 3's "no help"). Each run is
 `python SCRIPT --seed S --no-cuda --exp-name NAME [its flags] --env-kwargs JSON` in OUT/, JSON by default the
 paper-difficulty preset (8 agents, sensing radius 0.6 m; docs/flocking_env.md), with OMP_NUM_THREADS=1, by
 experiments/runner.py (as run.py's runs): its log OUT/logs/NAME__S.log (first lines: the command and the git commit),
-its record OUT/logs/NAME__S.json when it ends (command, exit code, wall time, git commit, start time). A run whose
+its record OUT/logs/NAME__S.json when it ends (command, exit code, wall time, git commit, start time). Before anything
+is launched (--dry-run too), each configuration's flags get the checks its script makes at start (tyro's parse, its
+check_args), so a matrix every run of which would fail at start is refused in one line. A run whose
 record is whole, says exit 0 with the same flags and whose log is there is skipped on a rerun; any other is redone (its
 log and TensorBoard folder replaced). A kernel lock (flock) on OUT/logs/NAME__S.lock, held until both the runner and
 the run have ended, keeps two invocations (or Slurm tasks on a file system with working flock) from running a job
@@ -18,6 +20,9 @@ twice. Ctrl-C or SIGTERM stops the runs going (redone next time) and starts no m
 and names the others.
 """
 
+import contextlib
+import importlib
+import io
 import json
 import os
 import shlex
@@ -195,6 +200,31 @@ def make_jobs(args):
     return jobs
 
 
+def check_commands(jobs):
+    """Exit with one line when a script would refuse its run's flags, as `paper.py --total-timesteps 3000` would have
+    every run fail at start (below the scripts' --learning-starts): each configuration's command checked, before any
+    launch, the way its script checks it, tyro's parse then its check_args, in this process (the scripts import torch:
+    ~2 s, once). The first refusal is named with its configuration, and how many others fail too."""
+    failed, checked = [], set()
+    for job in jobs:
+        script, flags = job.command[1], list(job.command[2:])
+        if job.name in checked:  # the seeds differ only by --seed, in range (check)
+            continue
+        checked.add(job.name)
+        module = importlib.import_module(os.path.basename(script).removesuffix(".py"))
+        stderr = io.StringIO()
+        try:
+            with contextlib.redirect_stderr(stderr):  # tyro's box, when it refuses a flag: its first line is the message
+                module.check_args(tyro.cli(module.Args, args=flags))
+        except SystemExit as exited:
+            if exited.code not in (0, None):
+                said = exited.code if isinstance(exited.code, str) else runner.said_last(stderr.getvalue().splitlines())
+                failed.append(f"{job.name}: {said}")
+    if failed:
+        others = f" (and {len(failed) - 1} more configuration{'s' * (len(failed) > 2)})" if len(failed) > 1 else ""
+        raise SystemExit(f"paper.py: error: {failed[0]}{others}")
+
+
 def submit_slurm(jobs, out, args, cluster="slurm"):
     """Submit the jobs not finished yet as one job array, a task per run with its own log folder OUT/slurm/JOBID_TASK;
     each task runs run_job, so locks and records work as they do here. cluster="debug" or "local" tries it here."""
@@ -335,6 +365,7 @@ def main(args):
     if args.plot:
         return plot_figures(args)
     jobs = make_jobs(args)
+    check_commands(jobs)
     if args.dry_run:
         try:
             print("\n".join(shlex.join(job.command) for job in jobs), flush=True)

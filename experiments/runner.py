@@ -70,9 +70,14 @@ def git_commit():
 
 
 def last_line(log_path):
-    """A log's last non-blank line or, where that closes a box (tyro's errors), the box's first line; "(empty)"."""
+    """What a log says last (said_last of its lines)."""
     with open(log_path, errors="replace") as log:
-        lines = [line.strip() for line in log if line.strip()]
+        return said_last(log)
+
+
+def said_last(lines):
+    """The last non-blank of lines or, where it closes a box (tyro's errors), the box's first line; "(empty)"."""
+    lines = [line.strip() for line in lines if line.strip()]
     if lines and lines[-1].startswith("╰"):
         lines = lines[: max((k for k, line in enumerate(lines) if line.startswith("╭")), default=len(lines) - 2) + 2]
     return lines[-1].strip("│ ") if lines else "(empty)"

@@ -122,6 +122,10 @@ def test_configs_picks_configurations_of_the_figures_in_its_order_within_each_se
         (["--out", "a_file"], "--out a_file: cannot create a_file/logs (Not a directory)"),
         (["--plot", "--out", "nowhere"], "--plot: no folder nowhere (--out: the folder of a matrix's logs/)"),
         (["--workers", "0", "--seeds", "-1"], "--seeds must lie in [0, 2**31), got -1; --workers must be"),
+        (  # refused as seac_matd3.py would refuse it, before any run is launched or any folder made
+            ["--configs", "seac_matd3", "--seeds", "1", "--total-timesteps", "4999"],
+            "seac_matd3: seac_matd3.py: error: --learning-starts (5000) leaves no update in --total-timesteps 4999",
+        ),
     ],
 )
 def test_bad_arguments_are_refused_in_one_line(argv, message, tmp_path, monkeypatch):

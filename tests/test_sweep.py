@@ -13,6 +13,7 @@ import pytest
 import run
 import runner
 import tb_summary
+import tyro
 from test_paper import ROOT, finish, paper_main, plot_main, refused, synthetic_runs, write_log
 
 
@@ -120,10 +121,21 @@ def test_plot_refuses_folders_without_logs_in_its_own_format(tmp_path, monkeypat
         (["--slurm-timeout-min", "0"], "--last must be >= 0, --reps and --slurm-timeout-min >= 1, got 5, 2000 and 0"),
         (["--env-kwargs", '{"n_agents": 1}'], "--env-kwargs: n_agents must be an integer >= 2, got 1"),
         (["--env-kwargs", '{"bogus": 1}'], "--env-kwargs: unknown flocking_env argument(s) ['bogus']"),
+        (  # below the scripts' --learning-starts: every run would fail at start, each in its own log
+            ["--total-timesteps", "3000"],
+            "mh_maddpg: mh_maddpg.py: error: --learning-starts (5000) leaves no update in --total-timesteps 3000"
+            " (and 11 more configurations)",
+        ),
     ],
 )
 def test_paper_refuses_what_every_run_or_the_plot_would_fail_on_in_one_line(argv, message):
     assert refused(paper_main, "--dry-run", *argv).startswith(f"paper.py: error: {message}")
+
+
+def test_paper_names_a_flag_a_script_would_not_parse_by_tyros_message():
+    job = paper.make_jobs(tyro.cli(paper.Args, args=["--configs", "maddpg", "--seeds", "1"]))[0]
+    bad = runner.Job(job.name, job.seed, (*job.command, "--no-such-flag"))
+    assert refused(paper.check_commands, [bad]) == "paper.py: error: maddpg: Unrecognized options: --no-such-flag"
 
 
 def test_paper_plot_refuses_a_file_as_figures_dir_before_reading_the_runs(tmp_path):
