@@ -363,11 +363,11 @@ def update_args():
     return args
 
 
-def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=200)
-    parser.add_argument("--threads", type=int, default=torch.get_num_threads())
-    parser.add_argument("--rounds", type=int, default=5, help="round-robin rounds of the script table")
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog="update_speed.py", description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=200, help="updates timed per cell (>= 1)")
+    parser.add_argument("--threads", type=int, default=torch.get_num_threads(), help="torch threads (>= 1)")
+    parser.add_argument("--rounds", type=int, default=5, help="round-robin rounds of the script table (>= 1)")
     parser.add_argument("--before", default=None, help="a checkout of the code before a change: time it against this one")
     parser.add_argument(
         "--scripts",
@@ -376,8 +376,8 @@ def main():
         help="with --before: the scripts to time (default: changed); with --floor (default: all)",
     )
     parser.add_argument("--floor", action="store_true", help="every script's update against its matrix products timed alone")
-    parser.add_argument("--agents", type=int, nargs="+", default=[4, 8], help="with --floor: the numbers of agents")
-    parser.add_argument("--batch", type=int, nargs="+", default=[256], help="with --floor: the minibatch sizes")
+    parser.add_argument("--agents", type=int, nargs="+", help="with --floor: the numbers of agents (default: 4 8)")
+    parser.add_argument("--batch", type=int, nargs="+", help="with --floor: the minibatch sizes (default: 256)")
     parser.add_argument("--products", action="store_true", help="with --floor: also list each update's products")
     parser.add_argument(
         "--clock",
@@ -386,7 +386,18 @@ def main():
         help="wall: elapsed time (an idle machine); cpu: CPU time (the thread's with --threads 1, else the process's),"
         " steadier on a busy machine",
     )
-    cli = parser.parse_args()
+    cli = parser.parse_args(argv)
+    for flag in ("repeats", "threads", "rounds"):
+        if getattr(cli, flag) < 1:
+            parser.error(f"--{flag} must be >= 1, got {getattr(cli, flag)}")
+    if cli.before is not None and cli.floor:
+        parser.error("--before and --floor are two modes: choose one")
+    if cli.scripts is not None and cli.before is None and not cli.floor:
+        parser.error("--scripts goes with --before or --floor")
+    for flag in ("agents", "batch", "products"):
+        if getattr(cli, flag) and not cli.floor:
+            parser.error(f"--{flag} goes with --floor")
+    cli.agents, cli.batch = cli.agents or [4, 8], cli.batch or [256]
     global CLOCK
     CLOCK = (time.thread_time if cli.threads == 1 else time.process_time) if cli.clock == "cpu" else time.perf_counter
     torch.set_num_threads(cli.threads)

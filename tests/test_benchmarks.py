@@ -18,6 +18,13 @@ def update_speed(*argv):
     return subprocess.run([sys.executable, UPDATE_SPEED, *argv], capture_output=True, text=True, timeout=300)
 
 
+def update_speed_module():
+    sys.path.insert(0, os.path.dirname(UPDATE_SPEED))
+    import update_speed
+
+    return update_speed
+
+
 def test_before_after_times_the_changed_scripts_and_refuses_bad_input(tmp_path):
     for script in ("maddpg.py", "mh_maddpg.py"):
         shutil.copy(os.path.join(ROOT, script), tmp_path / script)
@@ -51,9 +58,7 @@ def test_floor_prints_one_line_per_script_and_setting_and_refuses_bad_input():
         (script, n, "8") for n in ("2", "3") for script in ("maddpg", "matd3")
     ], result.stdout
     assert {row.group(1): row.group(3 + keys.index("products") + 1) for row in rows} == {"maddpg": "32", "matd3": "38.5"}
-    sys.path.insert(0, os.path.dirname(UPDATE_SPEED))
-    import update_speed as module  # the refusals in-process: the one-line exit is the --before mode's, tested above
-
+    module = update_speed_module()  # the refusals in-process: the one-line exit is the --before mode's, tested above
     for argv, message in [
         ({"agents": [1]}, "--agents must be at least 2"),
         ({"agents": [4], "batch": [3]}, "--batch at least the largest --agents"),
@@ -62,3 +67,29 @@ def test_floor_prints_one_line_per_script_and_setting_and_refuses_bad_input():
         cli = SimpleNamespace(**{"agents": [4], "batch": [256], "scripts": None, **argv})
         with pytest.raises(SystemExit, match=re.escape(message)):
             module.floor_table(cli, module.update_args())
+
+
+FLOOR = ["--floor", "--agents", "2", "--batch", "8", "--scripts", "maddpg", "--threads", "1"]  # quick, were a flag let through
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (FLOOR + ["--repeats", "0"], "--repeats must be >= 1, got 0"),
+        (FLOOR + ["--repeats", "-1"], "--repeats must be >= 1, got -1"),
+        (FLOOR + ["--threads", "0"], "--threads must be >= 1, got 0"),
+        (FLOOR + ["--threads", "-1"], "--threads must be >= 1, got -1"),
+        (FLOOR + ["--rounds", "0"], "--rounds must be >= 1, got 0"),
+        (FLOOR + ["--rounds", "-1"], "--rounds must be >= 1, got -1"),
+        (["--scripts", "maddpg", "--repeats", "1", "--rounds", "1"], "--scripts goes with --before or --floor"),
+        (["--products", "--repeats", "1", "--rounds", "1"], "--products goes with --floor"),
+        (["--agents", "2", "--repeats", "1", "--rounds", "1"], "--agents goes with --floor"),
+        (["--batch", "8", "--repeats", "1", "--rounds", "1"], "--batch goes with --floor"),
+        (FLOOR + ["--before", "."], "--before and --floor are two modes: choose one"),
+    ],
+)
+def test_bad_flags_are_refused_in_one_line_before_any_timing(argv, message, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        update_speed_module().main(argv)
+    out, err = capsys.readouterr()
+    assert exit_.value.code == 2 and out == "" and err.splitlines()[-1] == f"update_speed.py: error: {message}", err
