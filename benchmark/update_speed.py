@@ -366,7 +366,12 @@ def update_args():
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="update_speed.py", description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=200, help="updates timed per cell (>= 1)")
-    parser.add_argument("--threads", type=int, default=torch.get_num_threads(), help="torch threads (>= 1)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=min(torch.get_num_threads(), os.cpu_count()),
+        help="torch threads (1 to the number of CPUs)",
+    )
     parser.add_argument("--rounds", type=int, default=5, help="round-robin rounds of the script table (>= 1)")
     parser.add_argument("--before", default=None, help="a checkout of the code before a change: time it against this one")
     parser.add_argument(
@@ -390,6 +395,8 @@ def main(argv=None):
     for flag in ("repeats", "threads", "rounds"):
         if getattr(cli, flag) < 1:
             parser.error(f"--{flag} must be >= 1, got {getattr(cli, flag)}")
+    if cli.threads > os.cpu_count():  # torch crashes on a huge count, and threads beyond the CPUs time nothing useful
+        parser.error(f"--threads must be at most this machine's {os.cpu_count()} CPUs, got {cli.threads}")
     if cli.before is not None and cli.floor:
         parser.error("--before and --floor are two modes: choose one")
     if cli.scripts is not None and cli.before is None and not cli.floor:

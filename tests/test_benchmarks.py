@@ -79,6 +79,7 @@ FLOOR = ["--floor", "--agents", "2", "--batch", "8", "--scripts", "maddpg", "--t
         (FLOOR + ["--repeats", "-1"], "--repeats must be >= 1, got -1"),
         (FLOOR + ["--threads", "0"], "--threads must be >= 1, got 0"),
         (FLOOR + ["--threads", "-1"], "--threads must be >= 1, got -1"),
+        (FLOOR + ["--threads", "100000"], f"--threads must be at most this machine's {os.cpu_count()} CPUs, got 100000"),
         (FLOOR + ["--rounds", "0"], "--rounds must be >= 1, got 0"),
         (FLOOR + ["--rounds", "-1"], "--rounds must be >= 1, got -1"),
         (["--scripts", "maddpg", "--repeats", "1", "--rounds", "1"], "--scripts goes with --before or --floor"),
