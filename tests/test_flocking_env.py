@@ -500,11 +500,13 @@ def test_actions_for_unknown_agents_are_refused():
         (["--out", "{tmp}"], "--out must end in .gif, .mp4 or .png"),
         (["--out", "{tmp}/folder.gif"], "folder.gif: is a folder"),
         (["--out", "{tmp}/full.png"], "full.png: not a regular file"),  # a link to /dev/full: every write fails
+        (["--out", "{tmp}/pipe.gif"], "pipe.gif: not a regular file"),  # opening it to write would wait for a reader
     ],
 )
 def test_the_render_cli_refuses_bad_input_in_one_line_before_the_episode(argv, message, tmp_path, monkeypatch, capsys):
     (tmp_path / "folder.gif").mkdir()
     (tmp_path / "full.png").symlink_to("/dev/full")
+    os.mkfifo(tmp_path / "pipe.gif")
     argv = [a.format(tmp=tmp_path) for a in argv]
     monkeypatch.setattr(sys, "argv", ["flocking_env.py", *argv])
     monkeypatch.chdir(tmp_path)
@@ -513,7 +515,7 @@ def test_the_render_cli_refuses_bad_input_in_one_line_before_the_episode(argv, m
     out, err = capsys.readouterr()
     assert exit_.value.code != 0 and out == ""  # refused before the episode ran (it prints a summary)
     assert err.strip().splitlines()[-1].startswith("flocking_env.py: error: ") and message in err.strip().splitlines()[-1]
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["folder.gif", "full.png"]  # nothing written, no probe left
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["folder.gif", "full.png", "pipe.gif"]  # nothing written
 
 
 @pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full")
