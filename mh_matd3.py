@@ -656,8 +656,11 @@ def load_checkpoint(path, networks, args, envs, device):
     def fail(reason):
         sys.exit(f"{os.path.basename(__file__)}: error: --load-model {path}: {reason}")
 
-    with open(path, "rb") as f:
-        head = f.read(4)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4)
+    except OSError as err:  # unreadable: no permission, an I/O error
+        fail(f"cannot read it ({err.strerror})")
     if not head:
         fail("the file is empty")
     try:

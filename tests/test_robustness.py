@@ -83,6 +83,21 @@ def test_load_model_refuses_bad_files_with_one_line(script, saved_models, tmp_pa
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
+def test_an_unreadable_model_file_is_refused_in_one_line(script, saved_models, monkeypatch):
+    # as root every file is readable, so the refusal of open() is what stands in for a file without read permission
+    module = __import__(script[: -len(".py")])
+    real_open = open
+
+    def refusing_open(file, *args, **kwargs):
+        if str(file) == str(saved_models[script]):
+            raise PermissionError(13, "Permission denied", str(file))
+        return real_open(file, *args, **kwargs)
+
+    monkeypatch.setattr(module, "open", refusing_open, raising=False)
+    assert load_error(script, saved_models[script]).endswith("cannot read it (Permission denied)")
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
 def test_load_model_refuses_weights_of_another_type_or_not_a_dict(script, saved_models, tmp_path):
     checkpoint = torch.load(saved_models[script])
     path = tmp_path / "damaged.cleanrl_model"
