@@ -34,6 +34,14 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 Outcome = namedtuple("Outcome", "status exit_code wall_s last_line", defaults=(None, 0.0, ""))
 
 
+# glibc's malloc, each run's unless the user's environment or the job sets its own: keep the big blocks an update frees
+# (above the default mmap threshold, they are unmapped and faulted in again every update: 2,200-4,300 minor page faults
+# an update at 8 agents). Measured end to end (8 agents, sensing radius 0.6, 8000 steps, one thread, a loaded 2-core
+# machine, process CPU time user+sys, mean of 2 interleaved runs): seac_maddpg.py 66.5 -> 56.6 s (1.17x), mh_maddpg.py
+# 51.1 -> 48.8 s (1.05x), maddpg.py 27.6 -> 26.2 s (1.05x); MH's and SEAC's system time 3-8 s -> 0.5 s; the same evaluations.
+MALLOC_ENV = {"MALLOC_MMAP_THRESHOLD_": "4000000000", "MALLOC_TRIM_THRESHOLD_": "4000000000", "MALLOC_TOP_PAD_": "268435456"}
+
+
 @dataclass(frozen=True)
 class Job:
     """One run: NAME at one seed, its command line and the environment variables it adds."""
@@ -157,7 +165,7 @@ def run_job(job, out, stop=None):
         with open(log, "w") as f:
             f.write(f"{shlex.join(job.command)}\n# git commit {commit}\n")
             f.flush()
-            env = {**os.environ, **dict(job.env), "PYTHONIOENCODING": "utf-8"}  # tyro's boxes, whatever the locale
+            env = {**MALLOC_ENV, **os.environ, **dict(job.env), "PYTHONIOENCODING": "utf-8"}  # tyro's boxes, any locale
             process = subprocess.Popen(job.command, cwd=out, stdout=f, stderr=subprocess.STDOUT, env=env, pass_fds=(fd,))
         stop.procs.add(process)
         if stop.is_set():  # stopped while it started

@@ -293,6 +293,17 @@ def test_an_error_of_the_runner_on_one_job_is_reported_and_the_others_go_on(tmp_
     assert "    ERROR in the runner: ZeroDivisionError: division by zero" in printed and "(1 error)" in printed
 
 
+def test_a_run_gets_the_malloc_settings_unless_the_user_or_the_job_sets_its_own(tmp_path, monkeypatch):
+    out = str(tmp_path)
+    names = sorted(runner.MALLOC_ENV)
+    show = f"import os; print(*(os.environ.get(name) for name in {names!r}))"
+    monkeypatch.setenv("MALLOC_TOP_PAD_", "1")  # the user's own value
+    job = runner.Job("env", 1, (sys.executable, "-c", show), (("MALLOC_MMAP_THRESHOLD_", "2"),))  # the job's own
+    assert runner.run_job(job, out)[:2] == ("done", 0)
+    seen = open(runner.job_path(out, job, "log")).read().splitlines()[-1].split()
+    assert dict(zip(names, seen)) == {**runner.MALLOC_ENV, "MALLOC_TOP_PAD_": "1", "MALLOC_MMAP_THRESHOLD_": "2"}
+
+
 def test_a_redone_run_replaces_the_tensorboard_folders_of_its_earlier_tries(tmp_path):
     out = str(tmp_path)
     jobs = stand_in_jobs(out, 2)
