@@ -245,8 +245,9 @@ def test_a_run_keeps_its_lock_when_its_runner_is_killed_hard_and_is_redone_after
 def test_a_signal_stops_the_runs_going_cleanly_and_a_rerun_finishes_them(how, tmp_path):
     out = str(tmp_path)
     jobs = stand_in_jobs(out, 4, sleep=30.0)
-    starting = how == "SIGTERM as runs start"  # the jobs hold their locks, their processes do not exist yet
-    slow_git = "runner.git_commit = lambda: (time.sleep(1.0), 'slow')[1]" if starting else ""
+    starting = how == "SIGTERM as runs start"  # the jobs hold their locks, their processes do not exist yet (for 3 s,
+    # a margin for a loaded machine: a run that started before the signal would end with -15, not -9)
+    slow_git = "runner.git_commit = lambda: (time.sleep(3.0), 'slow')[1]" if starting else ""
     process = start_runner(out, jobs, workers=2, setup=slow_git)
     if starting:
         wait_for(lambda: all(os.path.exists(runner.job_path(out, job, "lock")) for job in jobs[:2]))
