@@ -104,7 +104,8 @@ def test_a_run_writes_its_log_and_record_and_is_then_finished(tmp_path):
     assert log[0] == shlex.join(job.command) and log[1] == f"# git commit {runner.git_commit()}"
     record = json.loads((tmp_path / "logs" / "job0__1.json").read_text())
     assert record["command"] == list(job.command) and record["exit_code"] == 0 and record["git_commit"] in log[1]
-    assert before - 1 <= record["start_time"] <= time.time() and 0 <= record["wall_time_s"] < 5
+    # start_time is rounded to 0.1 s, so it may lie up to 0.05 s after the moment it records
+    assert before - 1 <= record["start_time"] <= time.time() + 0.05 and 0 <= record["wall_time_s"] < 5
     assert runner.unfinished(out, job) is None and runner.run_job(job, out).status == "skipped"
     assert times_run(out, 1) == [1] and not lock_held(out, job)
 
