@@ -330,7 +330,18 @@ class GlobalQNetwork(QNetwork):
 
     def forward(self, x, a):
         k, batch, _ = x.shape
-        return super().forward(x.reshape(1, k * batch, -1), a.reshape(1, k * batch, -1)).reshape(k, batch)
+        return super().forward(x, a.reshape(1, k * batch, -1)).reshape(k, batch)
+
+    def first_layer(self, x, a):
+        """fc1 on the k inputs x (k, B, .) folded into the batch axis, with a (1, k * B, .). When x is k views of one
+        input (joint()'s expand, stride 0: the actors' pass, whose critic weights take no gradients), x's wide part
+        is computed once on its B rows and added to each of the k copies, not materialised and multiplied k times:
+        the same row products and the same sum (a's part + x's part), so the same values."""
+        k, batch, split = x.shape
+        if k > 1 and x.stride(0) == 0:
+            wide = torch.baddbmm(self.fc1.bias, x[:1], self.fc1.weight[:, :split])  # (1, B, 64)
+            return torch.bmm(a, self.fc1.weight[:, split:]).view(k, batch, -1).add_(wide).view(1, k * batch, -1)
+        return super().first_layer(x.reshape(1, k * batch, -1), a)
 
 
 class LocalQNetwork(QNetwork):
@@ -460,16 +471,19 @@ def update(
     # the global critic (eq. 1-2 on the team reward), with the min of the twin targets on smoothed target actions
     with torch.no_grad():
         clipped_noise = (torch.randn_like(data.actions) * args.policy_noise).clamp(-args.noise_clip, args.noise_clip)
-        next_actions = target_actor(data.next_observations) + clipped_noise * target_actor.action_scale
+        next_pi = target_actor(data.next_observations)  # one pass of the target actors for the global and local targets
+        next_actions = next_pi + clipped_noise * target_actor.action_scale
         next_actions = next_actions.clamp(
             target_actor.action_bias - target_actor.action_scale, target_actor.action_bias + target_actor.action_scale
         )
-        qf1_next_target = qf1_target(joint(data.next_observations)[:1], joint(next_actions)[:1])
-        qf2_next_target = qf2_target(joint(data.next_observations)[:1], joint(next_actions)[:1])
+        next_joint = joint(data.next_observations)[:1], joint(next_actions)[:1]  # both twins' input, built once
+        qf1_next_target = qf1_target(*next_joint)
+        qf2_next_target = qf2_target(*next_joint)
         min_qf_next_target = torch.min(qf1_next_target, qf2_next_target)
         next_q_value = rewards + args.gamma * (1 - terminations) * min_qf_next_target  # (1, batch)
-    qf1_a_values = qf1(joint(data.observations)[:1], joint(data.actions)[:1])  # the one global critic: (1, batch)
-    qf2_a_values = qf2(joint(data.observations)[:1], joint(data.actions)[:1])
+    joint_input = joint(data.observations)[:1], joint(data.actions)[:1]  # both twins' input, built once
+    qf1_a_values = qf1(*joint_input)  # the one global critic: (1, batch)
+    qf2_a_values = qf2(*joint_input)
     qf1_loss = F.mse_loss(qf1_a_values, next_q_value, reduction="none").mean(1)  # (1,)
     check_finite("losses/qf1_loss", qf1_loss)  # a non-finite Q value or target makes its loss non-finite
     qf2_loss = F.mse_loss(qf2_a_values, next_q_value, reduction="none").mean(1)
@@ -479,7 +493,7 @@ def update(
     # the twin local critics (TD3): each agent's own reward, the min of both targets on its smoothed own target action
     with torch.no_grad():
         clipped_noise = (torch.randn_like(data.actions) * args.policy_noise).clamp(-args.noise_clip, args.noise_clip)
-        local_next_actions = target_actor(data.next_observations) + clipped_noise * target_actor.action_scale
+        local_next_actions = next_pi + clipped_noise * target_actor.action_scale
         local_next_actions = local_next_actions.clamp(
             target_actor.action_bias - target_actor.action_scale, target_actor.action_bias + target_actor.action_scale
         )
