@@ -203,8 +203,10 @@ def make_jobs(args):
 def check_commands(jobs):
     """Exit with one line when a script would refuse its run's flags, as `paper.py --total-timesteps 3000` would have
     every run fail at start (below the scripts' --learning-starts): each configuration's command checked, before any
-    launch, the way its script checks it, tyro's parse then its check_args, in this process (the scripts import torch:
-    ~2 s, once). The first refusal is named with its configuration, and how many others fail too."""
+    launch, the way its script checks it, tyro's parse then its check_args and check_memory, in this process (the
+    scripts import torch: ~2 s, once). The first refusal is named with its configuration, and how many others fail too."""
+    import torch  # the scripts import it anyway; paper.py's other paths need it not
+
     failed, checked = [], set()
     for job in jobs:
         script, flags = job.command[1], list(job.command[2:])
@@ -215,7 +217,10 @@ def check_commands(jobs):
         stderr = io.StringIO()
         try:
             with contextlib.redirect_stderr(stderr):  # tyro's box, when it refuses a flag: its first line is the message
-                module.check_args(tyro.cli(module.Args, args=flags))
+                parsed = tyro.cli(module.Args, args=flags)
+                module.check_args(parsed)
+                device = torch.device("cuda" if torch.cuda.is_available() and parsed.cuda else "cpu")  # as the script
+                module.check_memory(parsed, device)  # an estimate from the sizes: nothing is allocated
         except SystemExit as exited:
             if exited.code not in (0, None):
                 said = exited.code if isinstance(exited.code, str) else runner.said_last(stderr.getvalue().splitlines())

@@ -126,6 +126,10 @@ def test_configs_picks_configurations_of_the_figures_in_its_order_within_each_se
             ["--configs", "seac_matd3", "--seeds", "1", "--total-timesteps", "4999"],
             "seac_matd3: seac_matd3.py: error: --learning-starts (5000) leaves no update in --total-timesteps 4999",
         ),
+        (  # and a run its script's memory estimate refuses
+            ["--dry-run", "--configs", "maddpg", "--seeds", "1", "--env-kwargs", '{"n_agents": 100000}'],
+            "maddpg: maddpg.py: error: this run needs about ",
+        ),
     ],
 )
 def test_bad_arguments_are_refused_in_one_line(argv, message, tmp_path, monkeypatch):
