@@ -121,3 +121,63 @@ def test_the_sped_up_update_is_the_update_before(name, monkeypatch):
         torch.testing.assert_close(logs_after, logs_before)
     for (net, old), new in zip(before.learner.networks().items(), after.learner.networks().values()):
         torch.testing.assert_close(dict(new.named_parameters()), dict(old.named_parameters()), msg=net)
+
+
+def critic_forward_before(self, x, a):
+    """QNetwork.forward up to 9fddbf7: relus that return new tensors."""
+    x = F.relu(self.first_layer(x, a))
+    x = F.relu(self.fc2(x))
+    return self.fc3(x).squeeze(-1)
+
+
+def first_layer_before(self, x, a):
+    """QNetwork.first_layer up to 9fddbf7: its two parts summed into a new tensor."""
+    split = x.shape[-1]
+    return torch.baddbmm(self.fc1.bias, x, self.fc1.weight[:, :split]) + torch.bmm(a, self.fc1.weight[:, split:])
+
+
+def actor_forward_before(self, x):
+    """Actor.forward up to 9fddbf7."""
+    x = F.relu(self.fc1(x))
+    x = F.relu(self.fc2(x))
+    x = torch.tanh(self.fc_mu(x))
+    return x * self.action_scale + self.action_bias
+
+
+def expected_actor_forward_before(self, x):
+    """mh_*.py's ExpectedActor.forward up to 9fddbf7."""
+    x = F.relu(self.fc1(x))
+    x = F.relu(self.fc2(x))
+    x = torch.tanh(self.fc_mu(x)).unflatten(-1, self.action_scale.shape[-2:])
+    return x * self.action_scale + self.action_bias
+
+
+# (class, method) the in-place change of 9fddbf7 touched in every script -> the method before it
+METHODS_BEFORE = {
+    ("QNetwork", "forward"): critic_forward_before,
+    ("QNetwork", "first_layer"): first_layer_before,
+    ("Actor", "forward"): actor_forward_before,
+    ("ExpectedActor", "forward"): expected_actor_forward_before,
+}
+
+
+@pytest.mark.parametrize("name", MODULES)
+def test_the_in_place_networks_give_exactly_the_update_before(name, monkeypatch):
+    """Six updates (both kinds) from the same weights on the same minibatch, with the networks' relus and fc1's sum
+    as they were before 9fddbf7 and in place as now: bit for bit the same logs and weights (the same float operations
+    in the same order; only where their results are written changed)."""
+    module, n = importlib.import_module(name), 4
+    data, args = batch(n, 64, OBS, ACT), update_speed.update_args()
+    before, after = (update_speed.ScriptUpdate(module, n, OBS, ACT, args) for _ in range(2))
+    for step in range(6):
+        with monkeypatch.context() as patch:
+            for (cls, method), implementation in METHODS_BEFORE.items():
+                if hasattr(module, cls) and method in vars(getattr(module, cls)):
+                    patch.setattr(getattr(module, cls), method, implementation)
+            torch.manual_seed(step)
+            logs_before = before.update(data, step % 2 == 0)
+        torch.manual_seed(step)
+        logs_after = after.update(data, step % 2 == 0)
+        torch.testing.assert_close(logs_after, logs_before, rtol=0, atol=0)
+    for (net, old), new in zip(before.learner.networks().items(), after.learner.networks().values()):
+        torch.testing.assert_close(dict(new.named_parameters()), dict(old.named_parameters()), rtol=0, atol=0, msg=net)
