@@ -4,6 +4,7 @@ against the ParallelEnv, the vectorized entry point, bad inputs and the calibrat
 import functools
 import json
 import os
+import signal
 import subprocess
 import sys
 import tracemalloc
@@ -510,8 +511,18 @@ def test_the_render_cli_refuses_bad_input_in_one_line_before_the_episode(argv, m
     argv = [a.format(tmp=tmp_path) for a in argv]
     monkeypatch.setattr(sys, "argv", ["flocking_env.py", *argv])
     monkeypatch.chdir(tmp_path)
-    with pytest.raises(SystemExit) as exit_:
-        flocking_env.main()
+
+    def hung(signum, frame):  # a check that opened the pipe to write would wait for a reader forever
+        raise TimeoutError("flocking_env.main() did not return within 60 s")
+
+    previous = signal.signal(signal.SIGALRM, hung)
+    signal.alarm(60)
+    try:
+        with pytest.raises(SystemExit) as exit_:
+            flocking_env.main()
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
     out, err = capsys.readouterr()
     assert exit_.value.code != 0 and out == ""  # refused before the episode ran (it prints a summary)
     assert err.strip().splitlines()[-1].startswith("flocking_env.py: error: ") and message in err.strip().splitlines()[-1]

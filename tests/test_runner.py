@@ -277,8 +277,9 @@ def test_a_signal_stops_the_runs_going_cleanly_and_a_rerun_finishes_them(how, tm
 
 def test_start_within_h_lets_the_runs_going_finish_and_starts_no_more(tmp_path, capsys):
     out = str(tmp_path)
-    jobs = stand_in_jobs(out, 4, sleep=0.5)
-    assert runner.run_all(jobs, out, 2, start_within_h=0.2 / 3600) == 0  # two start at once, then 0.2 s pass
+    jobs = stand_in_jobs(out, 4, sleep=1.5)
+    # two start at once (0.75 s of margin for a loaded machine), the window closes while they run
+    assert runner.run_all(jobs, out, 2, start_within_h=0.75 / 3600) == 0
     assert times_run(out, 4) == [1, 1, 0, 0] and all(runner.unfinished(out, job) is None for job in jobs[:2])
     assert "2 runs not started: the start window (--start-within-h) had passed" in capsys.readouterr().out
     assert runner.run_all(jobs, out, 2) == 0 and times_run(out, 4) == [1, 1, 1, 1]
