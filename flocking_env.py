@@ -174,8 +174,9 @@ def real_array(values, what, dtype=np.float64):
 
 def step_memory(num_envs, n_agents):
     """Bytes that a step of num_envs environments of n_agents needs at its peak for its pairwise arrays (E, n, n) and
-    (n, n): distances, contacts, links, connectivity, observations and their temporaries, about 96 bytes per
-    (env, agent, agent) triple, 110 with limited sensing (`python benchmark/env_speed.py --memory` measures them)."""
+    (n, n): distances, contacts, links, connectivity, observations and their temporaries. Counted as 112 bytes per
+    (env, agent, agent) triple and 16 per pair: measured 95-103 per triple, 107-111 with limited sensing
+    (`python benchmark/env_speed.py --memory`), plus a margin."""
     return (112 * num_envs + 16) * n_agents**2
 
 
