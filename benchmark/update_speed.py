@@ -364,7 +364,7 @@ def update_args():
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(prog="update_speed.py", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="update_speed.py", description=__doc__.split("\n\n")[0].replace("\n", " "))
     parser.add_argument("--repeats", type=int, default=200, help="updates timed per cell (>= 1)")
     parser.add_argument(
         "--threads",
