@@ -320,18 +320,18 @@ class GlobalQNetwork(QNetwork):
 
     def forward(self, x, a):
         k, batch, _ = x.shape
-        return super().forward(x, a.reshape(1, k * batch, -1)).reshape(k, batch)
+        return super().forward(x, a).reshape(k, batch)
 
     def first_layer(self, x, a):
-        """fc1 on the k inputs x (k, B, .) folded into the batch axis, with a (1, k * B, .). When x is k views of one
-        input (joint()'s expand, stride 0: the actors' pass, whose critic weights take no gradients), x's wide part
-        is computed once on its B rows and added to each of the k copies, not materialised and multiplied k times:
-        the same row products and the same sum (a's part + x's part), so the same values."""
+        """fc1 on the k inputs (k, B, .) folded into the batch axis: (1, k * B, 64). When x is k views of one input
+        (joint()'s expand, stride 0: the actors' pass, whose critic weights take no gradients), x's wide part is
+        computed once on its B rows and added to each of the k copies, not materialised and multiplied k times: the
+        same row products and the same sum (a's part + x's part), so the same values."""
         k, batch, split = x.shape
         if k > 1 and x.stride(0) == 0:
             wide = torch.baddbmm(self.fc1.bias, x[:1], self.fc1.weight[:, :split])  # (1, B, 64)
-            return torch.bmm(a, self.fc1.weight[:, split:]).view(k, batch, -1).add_(wide).view(1, k * batch, -1)
-        return super().first_layer(x.reshape(1, k * batch, -1), a)
+            return torch.bmm(a, self.fc1.weight[:, split:].expand(k, -1, -1)).add_(wide).view(1, k * batch, -1)
+        return super().first_layer(x.reshape(1, k * batch, -1), a.reshape(1, k * batch, -1))
 
 
 class LocalQNetwork(QNetwork):
