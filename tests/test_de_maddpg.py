@@ -138,3 +138,20 @@ def test_smoothed_target_actions_stay_within_the_clip_and_the_action_bounds(modu
     assert deviation.abs().max() <= 0.3 + 1e-6  # |clipped noise| * action_scale (= 1)
     assert seen["next_actions"].abs().max() <= 1.0
     assert (deviation.abs() > 0.29).float().mean() > 0.5  # the clip is hit: the noise is there, not a lucky draw
+
+
+@pytest.mark.parametrize("module", MODULES, ids=lambda m: m.__name__)
+def test_the_global_critics_shared_observation_path_is_the_materialised_one(module):
+    """The actors' pass feeds the global critic n views of one joint observation (joint()'s expand, stride 0), whose
+    wide part first_layer computes once: the same values and the same gradients for the actors as with the n copies
+    materialised (which takes the plain path)."""
+    n = 8
+    qf = module.GlobalQNetwork(fake_envs(n, 32, 2)).requires_grad_(False)
+    x = module.joint(torch.randn(n, 64, 32))
+    assert x.stride(0) == 0
+    pi = torch.randn(n, 64, 2, requires_grad=True)
+    others = torch.randn(n, 64, 2)
+    shared = qf(x, module.joint_with_own(others, pi))
+    copied = qf(x.contiguous(), module.joint_with_own(others, pi))
+    assert torch.equal(shared, copied)
+    assert torch.equal(*(torch.autograd.grad(q.sum(), pi)[0] for q in (shared, copied)))
