@@ -9,8 +9,8 @@ import sys
 from types import SimpleNamespace
 
 import pytest
+from helpers import ROOT
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 UPDATE_SPEED = os.path.join(ROOT, "benchmark", "update_speed.py")
 
 

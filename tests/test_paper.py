@@ -17,6 +17,7 @@ import pytest
 import runner
 import tb_summary
 import tyro
+from helpers import ROOT
 from plot import (
     check_commits,
     final_scores,
@@ -31,7 +32,6 @@ from plot import (
 from rliable import metrics
 from test_runner import stand_in_jobs, times_run
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PAPER = os.path.join(ROOT, "experiments", "paper.py")
 PLOT = os.path.join(ROOT, "experiments", "plot.py")
 
