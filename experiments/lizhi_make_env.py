@@ -1,0 +1,79 @@
+"""`make_env` for Lizhi-sjtu/MARL-code-pytorch's MADDPG/MATD3 (4.MADDPG_MATD3_MPE) over mpe2: the peer of issue 30.
+
+experiments/peer_lizhi.py copies this file into the peer's folder as make_env.py. The peer was written for OpenAI's
+particle envs (gym 0.10.5) with its authors' `discrete` switch (their README): lists with one entry per agent,
+`env.n`, `env.observation_space[i]`, `env.action_space[i]`, `reset() -> obs_n`, `step(a_n) -> obs_n, r_n, done_n, info_n`.
+With discrete=False the original env reads a mover's action as a force direction u in [-1, 1]^2 (times the
+sensitivity 5) and a speaker's as its message c, taken as given. mpe2 reads a mover's continuous action as Box(0, 1, (5,))
+with u_x = a[2] - a[1], u_y = a[4] - a[3] (times the same 5, mpe2/_mpe_utils/simple_env.py `_set_action`), so u maps to
+a = (0, relu(-u_x), relu(u_x), relu(-u_y), relu(u_y)): the same force, inside mpe2's Box. A speaker's message, which
+the peer's tanh gives in [-1, 1] and the original env passed on as it was, maps to (c + 1) / 2 in mpe2's Box(0, 1, (3,)):
+mpe2 1.1.1 clips an action outside its Box (with a warning), which would zero every negative entry of a message; the
+affine map keeps all of it (the listener sees an affine image of what the original env showed it). done_n is mpe2's
+termination, never true on spread and speaker-listener, as the original envs, which have no done callback there, report:
+the peer's own episode_limit of 25 ends each episode, where mpe2's max_cycles (25) truncates it. The rewards are mpe2's
+(spread: each agent's mix of the shared and its own collision term, local_ratio 0.5), the ones our scripts learn from.
+The first reset seeds mpe2 from numpy's global generator, which the peer seeds with its --seed (the original envs
+drew every episode from that generator), so a run is repeatable for a fixed seed.
+"""
+
+import importlib
+
+import numpy as np
+from gymnasium import spaces
+
+TASKS = {"simple_spread": "mpe2.simple_spread_v3", "simple_speaker_listener": "mpe2.simple_speaker_listener_v4"}
+
+
+def peer_action_dims(world):
+    """The original env's continuous action size of each agent: dim_p for a mover, dim_c for a speaker (both if both)."""
+    return [world.dim_p * agent.movable + world.dim_c * (not agent.silent) for agent in world.agents]
+
+
+def to_mpe2(action, agent, world):
+    """An agent's action as the original env reads it (u, then c), (..., its size) -> the same as mpe2 reads it."""
+    action = np.asarray(action, dtype=np.float32)
+    u, c = action[..., : world.dim_p * agent.movable], (action[..., world.dim_p * agent.movable :] + 1) / 2
+    if not agent.movable:
+        return c
+    force = np.zeros(action.shape[:-1] + (2 * world.dim_p + 1,), dtype=np.float32)  # (no-op, -x, +x, -y, +y)
+    force[..., 1::2], force[..., 2::2] = np.maximum(-u, 0), np.maximum(u, 0)
+    return np.concatenate([force, c], axis=-1)
+
+
+class MultiAgentEnv:
+    """One mpe2 parallel env behind the original particle envs' list API."""
+
+    def __init__(self, scenario_name):
+        if scenario_name not in TASKS:
+            raise ValueError(f"make_env: no mpe2 task for {scenario_name!r} (known: {', '.join(TASKS)})")
+        self.env = importlib.import_module(TASKS[scenario_name]).parallel_env(continuous_actions=True)
+        self.agents = list(self.env.possible_agents)
+        self.world = self.env.unwrapped.world
+        self.n = len(self.agents)
+        self.observation_space = [self.env.observation_space(a) for a in self.agents]
+        dims = peer_action_dims(self.world)
+        self.action_space = [spaces.Box(-1.0, 1.0, (d,), np.float32) for d in dims]
+        self.seeded = False
+
+    def reset(self):
+        seed = None if self.seeded else int(np.random.randint(2**31))
+        self.seeded = True
+        obs, _ = self.env.reset(seed=seed)
+        return [obs[a] for a in self.agents]
+
+    def step(self, action_n):
+        actions = {a: to_mpe2(u, agent, self.world) for a, u, agent in zip(self.agents, action_n, self.world.agents)}
+        obs, rewards, terminations, truncations, infos = self.env.step(actions)
+        obs_n = [obs[a] for a in self.agents]
+        rewards_n, done_n = [rewards[a] for a in self.agents], [terminations[a] for a in self.agents]
+        return obs_n, rewards_n, done_n, {"n": [infos[a] for a in self.agents]}
+
+    def close(self):
+        self.env.close()
+
+
+def make_env(scenario_name, discrete=False):
+    if discrete:
+        raise ValueError("make_env: this shim gives the continuous actions only (discrete=False)")
+    return MultiAgentEnv(scenario_name)

@@ -1,0 +1,212 @@
+"""Run a public MADDPG or MATD3 on mpe2 as its own users run it, then score its saved actors on our scale: issue 30's peer.
+
+    git clone https://github.com/Lizhi-sjtu/MARL-code-pytorch PEER      # measured at commit fc2dbf2 (tested: see below)
+    python experiments/peer_lizhi.py --peer-dir PEER --algorithm MATD3 --task simple_spread --seed 11
+
+The peer is Lizhi-sjtu/MARL-code-pytorch's 4.MADDPG_MATD3_MPE (one Python file per algorithm, an actor, a critic and
+two Adam optimizers per agent, orthogonal initialisation, gradient norms clipped to 10, Gaussian exploration noise
+decaying 0.2 -> 0.05 over 300k steps, batch 1024, learning rates 5e-4, every agent trained on its own minibatch after
+every environment step; MATD3 adds target smoothing, twin critics and actor updates every 2nd step). Its code is not
+copied into this repository: this script copies its five files from --peer-dir into --work-dir and changes only
+  1. make_env.py: experiments/lizhi_make_env.py, the original particle envs' API over mpe2 (its docstring says how
+     actions map, what done means, which rewards), as the peer's README asks for an MPE with a `discrete` switch;
+  2. MADDPG_MATD3_main.py: `--env_name` and `--seed` flags where it hard-codes env_index = 0 and seed=0 (PATCH below);
+  3. the folders it saves into (model/TASK/, data_train/), which its users create.
+Then `python MADDPG_MATD3_main.py --algorithm ALG --env_name TASK --seed S --max_train_steps T` runs there with its
+other defaults (one torch thread with OMP_NUM_THREADS=1, as the runner sets it), its console lines echoed as `peer | `.
+It evaluates itself every 5000 steps (agent 0's summed reward, 3 episodes) and saves its actors then; after it ends,
+each actor saved at a multiple of --eval-frequency is evaluated as our scripts evaluate theirs (maddpg.py's
+`evaluate`, the same vec env, --eval-episodes episodes seeded seed + 100000, the mean over episodes of the mean over
+agents of each agent's return), printed as our scripts print it (`global_step=..., SPS=..., eval_return=...`, SPS
+being the peer's training speed at that step), and the last one on --final-eval-episodes episodes (`final_eval: ...`),
+so experiments/plot.py and the benchmark's tables read a peer's log as a run of ours.
+"""
+
+import argparse
+import glob
+import importlib
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+import types
+
+import numpy as np
+import torch
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+PEER_FOLDER = "4.MADDPG_MATD3_MPE"
+PEER_FILES = ("MADDPG_MATD3_main.py", "maddpg.py", "matd3.py", "networks.py", "replay_buffer.py")
+TESTED_COMMIT = "fc2dbf29b717f385dc17b7045cfcb20d115358cb"
+# the whole change to the peer's main file: (its text, ours), each found exactly once
+PATCH = (
+    (
+        "    args = parser.parse_args()\n",
+        '    parser.add_argument("--env_name", type=str, default="simple_speaker_listener", help="the MPE task")\n'
+        '    parser.add_argument("--seed", type=int, default=0, help="the seed of numpy, torch and the env")\n'
+        "    args = parser.parse_args()\n",
+    ),
+    ("    env_index = 0\n", "    env_index = env_names.index(args.env_name)\n"),
+    ("number=1, seed=0)", "number=1, seed=args.seed)"),
+)
+PEER_LINE = re.compile(r"total_steps:(\d+)")
+MPE_ENV = {"simple_spread": "mpe2.simple_spread_v3", "simple_speaker_listener": "mpe2.simple_speaker_listener_v4"}
+
+
+def parser():
+    formatter = argparse.RawDescriptionHelpFormatter
+    p = argparse.ArgumentParser(prog="peer_lizhi.py", description=__doc__, formatter_class=formatter)
+    p.add_argument("--peer-dir", required=True, help="a checkout of Lizhi-sjtu/MARL-code-pytorch")
+    p.add_argument("--algorithm", choices=("MADDPG", "MATD3"), required=True)
+    p.add_argument("--task", choices=tuple(MPE_ENV), required=True)
+    p.add_argument("--seed", type=int, required=True, help="the peer's seed; our evaluation episodes are seed + 100000")
+    p.add_argument("--total-timesteps", type=int, default=300_000, help="the peer's --max_train_steps (default 300000)")
+    p.add_argument("--work-dir", default=None, help="where the peer runs (default: peers/ALGORITHM_TASK_SEED here)")
+    p.add_argument("--eval-frequency", type=int, default=10_000, help="steps between the actors scored (a multiple of 5000)")
+    p.add_argument("--eval-episodes", type=int, default=32, help="episodes of each scored evaluation")
+    p.add_argument("--final-eval-episodes", type=int, default=256, help="episodes of the last actors' evaluation")
+    p.add_argument("--score-only", action="store_true", help="score the actors of an earlier run in --work-dir, run nothing")
+    return p
+
+
+def check(args):
+    errors = []
+    source = os.path.join(args.peer_dir, PEER_FOLDER)
+    if not args.score_only and not all(os.path.isfile(os.path.join(source, f)) for f in PEER_FILES):
+        errors.append(f"--peer-dir {args.peer_dir}: no {PEER_FOLDER}/ with {', '.join(PEER_FILES)} (git clone the peer)")
+    if not 0 <= args.seed < 2**31:
+        errors.append(f"--seed must be in [0, 2**31), got {args.seed}")
+    if args.total_timesteps < 5000 or args.total_timesteps % 5000:
+        errors.append(f"--total-timesteps must be a positive multiple of 5000 (it saves then), got {args.total_timesteps}")
+    if args.eval_frequency < 5000 or args.eval_frequency % 5000:
+        errors.append(f"--eval-frequency must be a positive multiple of 5000, got {args.eval_frequency}")
+    if min(args.eval_episodes, args.final_eval_episodes) < 1:
+        errors.append("--eval-episodes and --final-eval-episodes must be >= 1")
+    if args.score_only and not os.path.isdir(args.work_dir or ""):
+        errors.append(f"--score-only needs the --work-dir of an earlier run, got {args.work_dir}")
+    if errors:
+        raise SystemExit(f"peer_lizhi.py: error: {'; '.join(errors)}")
+
+
+def peer_commit(peer_dir):
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=peer_dir, capture_output=True, text=True, timeout=30)
+    except (OSError, subprocess.TimeoutExpired):
+        return "unknown"
+    return out.stdout.strip() if out.returncode == 0 else "unknown"
+
+
+def prepare(args):
+    """A fresh --work-dir holding the peer's files, the shim and the patch; returns the peer's commit."""
+    shutil.rmtree(args.work_dir, ignore_errors=True)
+    os.makedirs(os.path.join(args.work_dir, "model", args.task))
+    os.makedirs(os.path.join(args.work_dir, "data_train"))
+    for name in PEER_FILES:
+        shutil.copy(os.path.join(args.peer_dir, PEER_FOLDER, name), args.work_dir)
+    shutil.copy(os.path.join(HERE, "lizhi_make_env.py"), os.path.join(args.work_dir, "make_env.py"))
+    main_path = os.path.join(args.work_dir, "MADDPG_MATD3_main.py")
+    with open(main_path) as f:
+        text = f.read()
+    for old, new in PATCH:
+        if text.count(old) != 1:
+            raise SystemExit(f"peer_lizhi.py: error: the peer's main file has {text.count(old)} of {old.strip()!r}, not 1")
+        text = text.replace(old, new)
+    with open(main_path, "w") as f:
+        f.write(text)
+    return peer_commit(args.peer_dir)
+
+
+def run_peer(args):
+    """Run the peer in --work-dir, echoing its lines; returns {step: seconds since start} of its evaluation lines."""
+    command = [sys.executable, "-u", "MADDPG_MATD3_main.py", "--algorithm", args.algorithm, "--env_name", args.task]
+    command += ["--seed", str(args.seed), "--max_train_steps", str(args.total_timesteps)]
+    print(f"peer command (in {args.work_dir}): {' '.join(command[1:])}", flush=True)
+    start, times = time.time(), {}
+    with subprocess.Popen(command, cwd=args.work_dir, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) as p:
+        for line in p.stdout:
+            match = PEER_LINE.match(line)
+            if match:
+                times[int(match.group(1))] = time.time() - start
+            print(f"peer | {line.rstrip()}", flush=True)
+    if p.returncode != 0:
+        raise SystemExit(f"peer_lizhi.py: error: the peer exited with {p.returncode} (its last lines are above)")
+    return times
+
+
+class PeerActors:
+    """The peer's saved actors of one step as our evaluate() expects an actor: observations (n, E, obs_dim) padded to
+    the largest agent's -> actions (n, E, act_dim) in mpe2's spaces, through the shim's own action map."""
+
+    def __init__(self, args, envs, step):
+        sys.path.insert(0, args.work_dir)
+        try:
+            networks, shim = importlib.import_module("networks"), importlib.import_module("make_env")
+        finally:
+            sys.path.remove(args.work_dir)
+        self.shim, self.envs = shim, envs
+        self.world = envs.envs[0].unwrapped.world
+        dims = shim.peer_action_dims(self.world)
+        peer_args = types.SimpleNamespace(
+            max_action=1.0, obs_dim_n=envs.obs_dims, action_dim_n=dims, hidden_dim=64, use_orthogonal_init=False
+        )
+        self.actors = []
+        for i in range(envs.n_agents):
+            actor = networks.Actor(peer_args, i)
+            name = f"{args.algorithm}_actor_number_1_step_{step // 1000}k_agent_{i}.pth"  # the peer's save_model
+            path = os.path.join(args.work_dir, "model", args.task, name)
+            actor.load_state_dict(torch.load(path, map_location="cpu", weights_only=True))
+            self.actors.append(actor.eval())
+
+    def __call__(self, obs):
+        actions = np.zeros((self.envs.n_agents, obs.shape[1], self.envs.act_dim), dtype=np.float32)
+        for i, (actor, agent) in enumerate(zip(self.actors, self.world.agents)):
+            u = actor(obs[i, :, : self.envs.obs_dims[i]].cpu()).numpy()
+            actions[i, :, : self.envs.act_dims[i]] = self.shim.to_mpe2(u, agent, self.world)
+        return torch.as_tensor(actions)
+
+
+def score(args, times):
+    """Print our scripts' evaluation lines for the actors saved at every --eval-frequency steps, then the final one."""
+    sys.path.insert(0, ROOT)
+    import flocking_env
+    from maddpg import evaluate
+
+    eval_seed = args.seed + 100_000
+    kwargs = {"continuous_actions": True}
+    envs = flocking_env.make_vec_env(MPE_ENV[args.task], args.eval_episodes, eval_seed, kwargs)
+    final_envs = flocking_env.make_vec_env(MPE_ENV[args.task], args.final_eval_episodes, eval_seed, kwargs)
+    for step in range(args.eval_frequency, args.total_timesteps + 1, args.eval_frequency):
+        eval_return, _, _ = evaluate(PeerActors(args, envs, step), envs, torch.device("cpu"), eval_seed)
+        sps = int(step / times[step]) if times.get(step) else 0
+        print(f"global_step={step}, SPS={sps}, eval_return={eval_return:.2f}, eval_success_rate=nan")
+    step = args.total_timesteps
+    eval_return, _, _ = evaluate(PeerActors(args, final_envs, step), final_envs, torch.device("cpu"), eval_seed)
+    print(
+        f"final_eval: global_step={step}, episodes={args.final_eval_episodes}, eval_return={eval_return:.2f}, "
+        "eval_success_rate=nan"
+    )
+
+
+def main(argv=None):
+    args = parser().parse_args(argv)
+    args.work_dir = args.work_dir or os.path.join("peers", f"{args.algorithm}_{args.task}_{args.seed}")
+    check(args)
+    times = {}
+    if not args.score_only:
+        commit = prepare(args)
+        note = "" if commit == TESTED_COMMIT else f" (this script was tested at {TESTED_COMMIT[:7]})"
+        print(f"peer: Lizhi-sjtu/MARL-code-pytorch {PEER_FOLDER} at commit {commit}{note}", flush=True)
+        times = run_peer(args)
+    else:
+        log = glob.glob(os.path.join(args.work_dir, "times.txt"))
+        times = dict(np.loadtxt(log[0], ndmin=2).astype(float).tolist()) if log else {}
+    with open(os.path.join(args.work_dir, "times.txt"), "w") as f:
+        f.writelines(f"{step} {t:.1f}\n" for step, t in sorted(times.items()))
+    score(args, {int(k): v for k, v in times.items()})
+
+
+if __name__ == "__main__":
+    main()
