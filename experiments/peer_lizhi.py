@@ -25,6 +25,7 @@ so experiments/plot.py and the benchmark's tables read a peer's log as a run of 
 import argparse
 import glob
 import importlib
+import importlib.util
 import os
 import re
 import shutil
@@ -136,16 +137,20 @@ def run_peer(args):
     return times
 
 
+def load_module(folder, name):
+    """The module folder/name.py, imported under a name of its own (another work dir's is another module)."""
+    spec = importlib.util.spec_from_file_location(f"peer_{abs(hash(folder))}_{name}", os.path.join(folder, f"{name}.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 class PeerActors:
     """The peer's saved actors of one step as our evaluate() expects an actor: observations (n, E, obs_dim) padded to
     the largest agent's -> actions (n, E, act_dim) in mpe2's spaces, through the shim's own action map."""
 
     def __init__(self, args, envs, step):
-        sys.path.insert(0, args.work_dir)
-        try:
-            networks, shim = importlib.import_module("networks"), importlib.import_module("make_env")
-        finally:
-            sys.path.remove(args.work_dir)
+        networks, shim = (load_module(args.work_dir, name) for name in ("networks", "make_env"))
         self.shim, self.envs = shim, envs
         self.world = envs.envs[0].unwrapped.world
         dims = shim.peer_action_dims(self.world)

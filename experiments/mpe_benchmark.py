@@ -1,0 +1,342 @@
+"""Our MADDPG and MATD3 on public MPE tasks, side by side with a public implementation: issue 30 (docs/benchmarks.md).
+
+    python experiments/mpe_benchmark.py --dry-run          # every command, one per line
+    python experiments/mpe_benchmark.py                    # run them, --workers at a time; rerun to resume
+    python experiments/mpe_benchmark.py --tuning           # the factor study on spread, tuning seeds 1-3 (its own --out)
+    python experiments/mpe_benchmark.py --plot             # the tables and curves of docs/benchmarks.md
+
+The tasks are mpe2's simple_spread_v3 (3 agents) and simple_speaker_listener_v4 (a speaker that sees the goal's
+colour, a listener that moves), continuous actions, 25 steps an episode, 300,000 environment steps a run. Our runs:
+`python SCRIPT --seed S --no-cuda --exp-name NAME --env-id ENV --env-kwargs '{"continuous_actions": true}'
+--final-eval-episodes 256 [RECIPE's flags]`, judged on seeds 11-15, which no tuning run uses. The peer's runs:
+experiments/peer_lizhi.py (Lizhi-sjtu/MARL-code-pytorch as its users run it, scored on our scale), seeds 11-13.
+--tuning runs FACTORS one at a time on spread with maddpg.py, seeds 1-3, into results/benchmark_tuning. Every run goes
+through experiments/runner.py (as paper.py's): OMP_NUM_THREADS=1, its log OUT/logs/NAME__S.log (command, git commit,
+the evaluation lines), its record OUT/logs/NAME__S.json; a finished run is skipped on a rerun. "Final return" is a
+run's last line, the evaluation after its last update on 256 episodes (seeded S + 100000, the same episodes for every
+method at one seed); the curves are the 32-episode evaluations every 10,000 steps.
+"""
+
+import json
+import os
+import re
+import shlex
+import sys
+from collections import defaultdict
+from dataclasses import dataclass
+
+import numpy as np
+import tyro
+from runner import ROOT, Job, job_path, make_logs, read_record, run_all, unfinished
+
+CONTINUOUS = '{"continuous_actions": true}'
+# NAME: mpe2 module
+TASKS = {
+    "spread": "mpe2.simple_spread_v3",
+    "speaker_listener": "mpe2.simple_speaker_listener_v4",
+}
+# NAME: (script, its flags): our configurations; RECIPE adds a task's flags to every one of them
+OURS = {
+    "maddpg": ("maddpg.py", ()),
+    "matd3": ("matd3.py", ()),
+}
+# flags of our runs per task, fixed by the factor study before any judging run (docs/benchmarks.md): none yet
+RECIPE = {
+    "spread": (),
+    "speaker_listener": (),
+}
+# NAME: (the peer's --algorithm, the tasks it runs)
+PEERS = {
+    "lizhi_maddpg": ("MADDPG", ("spread",)),
+    "lizhi_matd3": ("MATD3", ("spread", "speaker_listener")),
+}
+PEER_TASK = {"spread": "simple_spread", "speaker_listener": "simple_speaker_listener"}
+# the factor study: NAME: flags, each against the defaults (maddpg.py on spread), in the order they run
+FACTORS = {
+    "default": (),
+    "batch_1024": ("--batch-size", "1024"),
+    "lr_5e-4": ("--actor-learning-rate", "5e-4", "--critic-learning-rate", "5e-4"),
+    "lr_3e-3": ("--actor-learning-rate", "3e-3", "--critic-learning-rate", "3e-3"),
+    "noise_0.05": ("--exploration-noise", "0.05"),
+    "noise_0.3": ("--exploration-noise", "0.3"),
+    "tau_0.005": ("--tau", "0.005"),
+    "tau_0.05": ("--tau", "0.05"),
+    "updates_2": ("--updates-per-step", "2"),
+    "updates_4": ("--updates-per-step", "4"),
+    "hidden_128": ("--hidden-size", "128"),
+    "grad_norm_10": ("--max-grad-norm", "10"),
+    "grad_norm_1": ("--max-grad-norm", "1"),
+}
+
+
+@dataclass
+class Args:
+    tuning: bool = False
+    """run (or list, or --plot) the factor study instead of the benchmark: FACTORS with maddpg.py on spread"""
+    configs: tuple[str, ...] | None = None
+    """run only these configurations (OURS, PEERS, or with --tuning FACTORS), e.g. maddpg matd3 (default: all)"""
+    tasks: tuple[str, ...] = tuple(TASKS)
+    """the tasks: spread, speaker_listener (--tuning: spread only)"""
+    seeds: tuple[int, ...] | None = None
+    """our seeds (default: 11-15, or 1-3 with --tuning)"""
+    peer_seeds: tuple[int, ...] = (11, 12, 13)
+    """the peer's seeds"""
+    peer_dir: str = os.path.join(os.path.dirname(ROOT), "peers", "MARL-code-pytorch")
+    """a checkout of Lizhi-sjtu/MARL-code-pytorch (git clone https://github.com/Lizhi-sjtu/MARL-code-pytorch)"""
+    total_timesteps: int = 300_000
+    """environment steps of every run"""
+    workers: int = os.cpu_count() or 1
+    """runs at a time on this machine (each gets one thread)"""
+    start_within_h: float | None = None
+    """start runs only during the first this many hours; the others wait for a rerun"""
+    out: str | None = None
+    """the output folder (default: results/benchmark, or results/benchmark_tuning with --tuning)"""
+    dry_run: bool = False
+    """print the commands, one per line, and nothing else"""
+    plot: bool = False
+    """run nothing: print the tables of the finished runs (final return per task with the reference rows and P(ours >
+    peer); with --tuning the factor table by the study's rule) and draw FIGURES_DIR/benchmark_TASK.png (--tuning:
+    benchmark_tuning.png)"""
+    figures_dir: str = "docs/figures"
+    """where --plot writes the figures"""
+    reps: int = 50_000
+    """--plot: bootstrap resamples behind every confidence interval"""
+    allow_mixed_commits: bool = False
+    """--plot: tabulate runs whose logs record different git commits of the code they ran"""
+
+
+def check(args):
+    """Exit with one line on bad arguments, naming each."""
+    known = FACTORS if args.tuning else {**OURS, **PEERS}
+    errors = [f"--configs: unknown {name} (known: {', '.join(known)})" for name in args.configs or () if name not in known]
+    errors += [f"--tasks: unknown {task} (known: {', '.join(TASKS)})" for task in args.tasks if task not in TASKS]
+    if args.tuning and tuple(args.tasks) not in (("spread",), tuple(TASKS)):
+        errors.append("--tuning runs on spread only")
+    seeds = (*(args.seeds or ()), *args.peer_seeds)
+    if not all(0 <= seed < 2**31 for seed in seeds):
+        errors.append(f"--seeds and --peer-seeds must lie in [0, 2**31), got {' '.join(map(str, seeds))}")
+    if args.total_timesteps < 5000 or args.total_timesteps % 5000:
+        errors.append(
+            f"--total-timesteps must be a positive multiple of 5000 (the peer saves then), got {args.total_timesteps}"
+        )
+    if args.workers < 1:
+        errors.append(f"--workers must be positive, got {args.workers}")
+    if errors:
+        raise SystemExit(f"mpe_benchmark.py: error: {'; '.join(errors)}")
+
+
+def ours(name, script, flags, task, seed, args):
+    command = [sys.executable, os.path.join(ROOT, script), "--seed", str(seed), "--no-cuda", "--exp-name", name]
+    command += ["--env-id", TASKS[task], "--env-kwargs", CONTINUOUS, "--final-eval-episodes", "256", *flags]
+    if args.total_timesteps != 300_000:
+        command += ["--total-timesteps", str(args.total_timesteps)]
+    return Job(name, seed, tuple(command), (("OMP_NUM_THREADS", "1"),))
+
+
+def make_jobs(args):
+    """The runs, seed by seed (a partial benchmark has every configuration), named NAME_TASK (--tuning:
+    maddpg_spread_FACTOR)."""
+    if args.tuning:
+        names = args.configs or tuple(FACTORS)
+        seeds = args.seeds or (1, 2, 3)
+        return [ours(f"maddpg_spread_{f}", "maddpg.py", FACTORS[f], "spread", s, args) for s in seeds for f in names]
+    jobs, names = [], args.configs or (*OURS, *PEERS)
+    for seed in args.seeds or (11, 12, 13, 14, 15):
+        for task in args.tasks:
+            for name in (n for n in names if n in OURS):
+                script, flags = OURS[name]
+                jobs.append(ours(f"{name}_{task}", script, (*flags, *RECIPE[task]), task, seed, args))
+    for seed in args.peer_seeds:
+        for task in args.tasks:
+            for name in (n for n in names if n in PEERS and task in PEERS[n][1]):
+                command = [sys.executable, os.path.join(ROOT, "experiments", "peer_lizhi.py"), "--peer-dir", args.peer_dir]
+                command += ["--algorithm", PEERS[name][0], "--task", PEER_TASK[task], "--seed", str(seed)]
+                if args.total_timesteps != 300_000:
+                    command += ["--total-timesteps", str(args.total_timesteps)]
+                jobs.append(Job(f"{name}_{task}", seed, tuple(command), (("OMP_NUM_THREADS", "1"),)))
+    return jobs
+
+
+FINAL_LINE = re.compile(r"final_eval: global_step=\d+, episodes=\d+, eval_return=([^,\s]+)")
+HELPS = 0.5  # the factor study's rule (docs/benchmarks.md): the least effect on the mean final return that helps
+
+
+def finished(args):
+    """({NAME: {seed: (curve (evaluations, 3) of step, return, success; final return)}}, {NAME: {seed: commit}},
+    {NAME: {seed: script}}, notes on the jobs left out) of the finished jobs of args."""
+    from plot import load
+
+    curves, commits, scripts = load([args.out])
+    runs, kept_commits, kept_scripts, notes = defaultdict(dict), defaultdict(dict), defaultdict(dict), []
+    for job in make_jobs(args):
+        why = unfinished(args.out, job)
+        if why is None:
+            with open(job_path(args.out, job, "log"), errors="replace") as f:
+                final = FINAL_LINE.findall(f.read())
+            why = None if final and job.seed in curves.get(job.name, {}) else "no final evaluation in its log"
+        if why is not None:
+            notes.append(f"{job.name} seed {job.seed} ({why})")
+            continue
+        runs[job.name][job.seed] = (curves[job.name][job.seed], float(final[-1]))
+        kept_commits[job.name][job.seed] = commits[job.name][job.seed]
+        kept_scripts[job.name][job.seed] = scripts[job.name][job.seed]
+    return dict(runs), dict(kept_commits), dict(kept_scripts), notes
+
+
+def finals(seeds):
+    """array (seeds,) of the runs' final returns, in seed order."""
+    return np.array([seeds[seed][1] for seed in sorted(seeds)])
+
+
+def final_rows(runs, reps):
+    """Markdown rows: per run name, seeds, final return mean +- std (ddof 0) and rliable's IQM [95% CI]."""
+    from plot import interval_estimates, iqm_and_mean
+
+    points, cis = interval_estimates({name: finals(seeds)[:, None] for name, seeds in runs.items()}, iqm_and_mean, reps)
+    rows = []
+    for name, seeds in runs.items():
+        f, (iqm, _), ((low, _), (high, _)) = finals(seeds), points[name], cis[name]
+        rows.append(f"| {name} | {len(f)} | {f.mean():.2f} +- {f.std():.2f} | {iqm:.2f} [{low:.2f}, {high:.2f}] |")
+    return rows
+
+
+def references(args):
+    """{task: {policy: mean over our seeds of its score}} from OUT/reference.json (experiments/mpe_reference.py)."""
+    path = os.path.join(args.out, "reference.json")
+    if not os.path.isfile(path):
+        return {}
+    with open(path) as f:
+        scores = json.load(f)
+    seeds = [str(s) for s in args.seeds or (11, 12, 13, 14, 15)]
+    tasks = {name.removeprefix("simple_").removesuffix("_v3").removesuffix("_v4"): v for name, v in scores.items()}
+    return {
+        task: {p: float(np.mean([v[s] for s in seeds if s in v])) for p, v in policies.items() if isinstance(v, dict)}
+        for task, policies in tasks.items()
+        if isinstance(policies, dict)
+    }
+
+
+def draw(runs, path, title, lines=()):
+    """Save the evaluation-return curves of every run name (IQM over seeds, 95% CI band) and dashed reference lines."""
+    import matplotlib.pyplot as plt
+    from plot import curves, interval_estimates, iqm_per_step
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for name, seeds in runs.items():
+        c = curves({seed: run[0] for seed, run in seeds.items()})  # (evaluations, 3, seeds)
+        points, cis = interval_estimates({name: c[:, 1].T[:, None, :]}, iqm_per_step, 2000)
+        (line,) = ax.plot(c[:, 0, 0], points[name], label=f"{name} ({len(seeds)} seeds)")
+        ax.fill_between(c[:, 0, 0], cis[name][0], cis[name][1], color=line.get_color(), alpha=0.2)
+    for label, value in lines:
+        ax.axhline(value, color="grey", linestyle="--", linewidth=1)
+        ax.annotate(label, (ax.get_xlim()[0], value), fontsize=7, color="grey", va="bottom")
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("evaluation return, mean over agents (IQM, 95% CI)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def factor_table(runs):
+    """Markdown lines: every factor level's runs against the defaults' by the study's rule (docs/benchmarks.md)."""
+    default = runs.get("maddpg_spread_default")
+    if default is None:
+        return ["no finished run of the defaults yet"]
+    base = finals(default).mean()
+    lines = [
+        "| level | seeds | final return per seed | mean | effect | seeds above the defaults' mean | helps |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    chosen = {}
+    for name, seeds in runs.items():
+        level = name.removeprefix("maddpg_spread_")
+        f = finals(seeds)
+        effect, above = f.mean() - base, int((f > base).sum())
+        helps = level != "default" and len(f) == 3 and effect >= HELPS and above >= 2
+        factor = level.rsplit("_", 1)[0]
+        if helps and effect > chosen.get(factor, ("", -np.inf))[1]:
+            chosen[factor] = (level, effect)
+        cells = " ".join(f"{x:.2f}" for x in f)
+        verdict = "-" if level == "default" else ("yes" if helps else "no" if len(f) == 3 else "not yet (3 seeds)")
+        lines.append(f"| {level} | {len(f)} | {cells} | {f.mean():.2f} | {effect:+.2f} | {above} | {verdict} |")
+    picked = ", ".join(level for level, _ in chosen.values()) or "none"
+    lines.append(f"\nchosen (the helping level of largest effect per factor): {picked}")
+    return lines
+
+
+def cost(runs, args):
+    """Markdown lines: minutes per run and run-hours per configuration, from the records."""
+    lines = ["| configuration | runs | minutes per run, mean (min-max) | run-hours |", "|---|---|---|---|"]
+    total = 0.0
+    for job_name in runs:
+        walls = [
+            read_record(job_path(args.out, Job(job_name, seed, ()), "json"))["wall_time_s"] / 60 for seed in runs[job_name]
+        ]
+        total += sum(walls) / 60
+        lines.append(
+            f"| {job_name} | {len(walls)} | {np.mean(walls):.1f} ({min(walls):.1f}-{max(walls):.1f}) | {sum(walls) / 60:.2f} |"
+        )
+    lines.append(f"\n{sum(len(s) for s in runs.values())} finished runs, {total:.2f} run-hours")
+    return lines
+
+
+def plot(args):
+    """Print the tables of the finished runs and draw the figures."""
+    from plot import check_commits, probability_of_improvement, verdict
+
+    runs, commits, scripts, notes = finished(args)
+    if notes:
+        print(f"left out: {', '.join(notes)}\n")
+    if not runs:
+        raise SystemExit(f"mpe_benchmark.py: error: no finished run under {args.out}/logs")
+    note = check_commits(commits, args.allow_mixed_commits, scripts, prog="mpe_benchmark.py")
+    if args.tuning:
+        print("## The factor study: maddpg.py on spread, seeds 1-3, final return (256 episodes)\n")
+        print("\n".join(factor_table(runs)))
+        draw(runs, os.path.join(args.figures_dir, "benchmark_tuning.png"), "maddpg.py on spread: one factor at a time")
+    refs = references(args)
+    for task in [] if args.tuning else args.tasks:
+        task_runs = {name: seeds for name, seeds in runs.items() if name.endswith(f"_{task}")}
+        if not task_runs:
+            continue
+        print(f"## {task}: final return (256 episodes after the last update)\n")
+        print("| configuration | seeds | mean +- std | IQM [95% CI] |\n|---|---|---|---|")
+        print("\n".join(final_rows(task_runs, args.reps)))
+        for policy, value in refs.get(task, {}).items():
+            print(f"| reference: {policy} | {len(args.seeds or range(5))} | {value:.2f} | |")
+        print("\n| ours | peer | P(ours > peer) [95% CI] | ours is |\n|---|---|---|---|")
+        for name in (n for n in OURS if f"{n}_{task}" in task_runs):
+            for peer in (p for p in PEERS if f"{p}_{task}" in task_runs):
+                a, b = finals(task_runs[f"{name}_{task}"]), finals(task_runs[f"{peer}_{task}"])
+                point, low, high = probability_of_improvement(a, b, args.reps)
+                said = verdict(low, high, min(len(a), len(b)))
+                print(f"| {name} | {peer} | {point:.2f} [{low:.2f}, {high:.2f}] | {said} |")
+        lines = [(policy, value) for policy, value in refs.get(task, {}).items()]
+        draw(task_runs, os.path.join(args.figures_dir, f"benchmark_{task}.png"), f"mpe2 {task}", lines)
+        print()
+    print(f"\n{note}; {args.reps} bootstrap resamples\n\n## Cost\n")
+    print("\n".join(cost(runs, args)))
+
+
+def main(args):
+    check(args)
+    args.out = args.out or os.path.join("results", "benchmark_tuning" if args.tuning else "benchmark")
+    if args.plot:
+        return plot(args)
+    jobs = make_jobs(args)
+    if args.dry_run:
+        print("\n".join(shlex.join(job.command) for job in jobs), flush=True)
+        return 0
+    from paper import check_commands  # each configuration's flags checked as its script checks them
+
+    check_commands([job for job in jobs if not job.command[1].endswith("peer_lizhi.py")])
+    make_logs(args.out, "mpe_benchmark.py")
+    return run_all(jobs, args.out, args.workers, args.start_within_h)
+
+
+if __name__ == "__main__":
+    sys.exit(main(tyro.cli(Args, description=__doc__.splitlines()[0])))

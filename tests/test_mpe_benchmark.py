@@ -1,0 +1,171 @@
+"""experiments/mpe_benchmark.py: its commands (judging seeds apart from tuning seeds, the recipe, the peer), its argument
+checks, its reading of finished runs, the factor study's rule on hand-made scores, and --plot on stand-in logs."""
+
+import json
+import os
+import shlex
+
+import mpe_benchmark as benchmark
+import numpy as np
+import pytest
+import tyro
+
+
+def args_of(*argv):
+    return tyro.cli(benchmark.Args, args=list(argv))
+
+
+def commands(*argv):
+    args = args_of(*argv)
+    benchmark.check(args)
+    return benchmark.make_jobs(args)
+
+
+def test_the_benchmark_runs_ours_on_the_judging_seeds_and_the_peer_on_its_own():
+    jobs = commands()
+    ours = [job for job in jobs if not job.command[1].endswith("peer_lizhi.py")]
+    peers = [job for job in jobs if job.command[1].endswith("peer_lizhi.py")]
+    assert len(ours) == 2 * 2 * 5 and {job.seed for job in ours} == {11, 12, 13, 14, 15}
+    assert {job.name for job in peers} == {"lizhi_maddpg_spread", "lizhi_matd3_spread", "lizhi_matd3_speaker_listener"}
+    assert {job.seed for job in peers} == {11, 12, 13} and len(peers) == 9
+    for job in ours:
+        flags = list(job.command[2:])
+        assert flags[flags.index("--env-kwargs") + 1] == '{"continuous_actions": true}'
+        assert flags[flags.index("--final-eval-episodes") + 1] == "256"
+        assert flags[flags.index("--exp-name") + 1] == job.name  # the log and the TensorBoard run carry one name
+    assert len({(job.name, job.seed) for job in jobs}) == len(jobs)
+
+
+def test_the_tuning_seeds_are_none_of_the_judging_seeds():
+    tuning = commands("--tuning")
+    assert {job.seed for job in tuning} == {1, 2, 3}
+    assert {job.name for job in tuning} == {f"maddpg_spread_{f}" for f in benchmark.FACTORS}
+    assert not {job.seed for job in tuning} & {job.seed for job in commands()}
+
+
+def test_a_recipe_goes_into_every_run_of_its_task(monkeypatch):
+    monkeypatch.setitem(benchmark.RECIPE, "spread", ("--batch-size", "1024"))
+    for job in commands("--configs", "maddpg", "matd3"):
+        assert ("--batch-size" in job.command) == job.name.endswith("_spread")
+
+
+def test_every_factor_sets_flags_its_script_takes():
+    """Each factor's flags pass maddpg.py's own parse and checks (paper.check_commands, as the runner does first)."""
+    import paper
+
+    paper.check_commands(commands("--tuning", "--seeds", "1"))
+
+
+@pytest.mark.parametrize(
+    "argv, said",
+    [
+        (["--configs", "maddpg", "ippo"], "--configs: unknown ippo"),
+        (["--tasks", "simple_tag"], "--tasks: unknown simple_tag"),
+        (["--tuning", "--configs", "maddpg"], "--configs: unknown maddpg"),
+        (["--tuning", "--tasks", "speaker_listener"], "--tuning runs on spread only"),
+        (["--seeds", "-1"], "must lie in [0, 2**31)"),
+        (["--total-timesteps", "1234"], "multiple of 5000"),
+        (["--workers", "0"], "--workers must be positive"),
+    ],
+)
+def test_bad_arguments_get_one_line(argv, said):
+    with pytest.raises(SystemExit) as exited:
+        benchmark.check(args_of(*argv))
+    assert said in str(exited.value) and str(exited.value).startswith("mpe_benchmark.py: error:")
+
+
+def fake_run(out, job, returns, final, exit_code=0):
+    """A finished run's log and record as the runner and our scripts write them."""
+    os.makedirs(os.path.join(out, "logs"), exist_ok=True)
+    lines = [shlex.join(job.command), "# git commit abc123"]
+    lines += [
+        f"global_step={10000 * (k + 1)}, SPS=100, eval_return={r:.2f}, eval_success_rate=nan" for k, r in enumerate(returns)
+    ]
+    if final is not None:
+        lines.append(
+            f"final_eval: global_step={10000 * len(returns)}, episodes=256, eval_return={final:.2f}, eval_success_rate=nan"
+        )
+    with open(os.path.join(out, "logs", f"{job.name}__{job.seed}.log"), "w") as f:
+        f.write("\n".join(lines) + "\n")
+    record = {"command": list(job.command), "exit_code": exit_code, "wall_time_s": 600.0, "git_commit": "abc123"}
+    with open(os.path.join(out, "logs", f"{job.name}__{job.seed}.json"), "w") as f:
+        json.dump(record, f)
+
+
+def test_finished_reads_the_final_line_and_leaves_out_what_did_not_finish(tmp_path):
+    out = str(tmp_path)
+    args = args_of("--tuning", "--out", out, "--configs", "default", "batch_1024")
+    jobs = {(job.name, job.seed): job for job in benchmark.make_jobs(args)}
+    fake_run(out, jobs["maddpg_spread_default", 1], [-20, -18], -17.5)
+    fake_run(out, jobs["maddpg_spread_default", 2], [-20, -18], None)  # no final evaluation: cut short
+    fake_run(out, jobs["maddpg_spread_batch_1024", 1], [-20, -18], -16.0, exit_code=1)
+    runs, commits, _, notes = benchmark.finished(args)
+    assert list(runs) == ["maddpg_spread_default"] and list(runs["maddpg_spread_default"]) == [1]
+    assert runs["maddpg_spread_default"][1][1] == -17.5 and commits["maddpg_spread_default"][1] == "abc123"
+    assert any("seed 2 (no final evaluation" in note for note in notes)
+    assert any("batch_1024 seed 1 (failed" in note for note in notes)
+
+
+def hand_made(scores):
+    """{name: {seed: (curve, final return)}} from {level: [final returns of seeds 1-3]}."""
+    curve = np.array([[10000.0, -20.0, np.nan]])
+    return {f"maddpg_spread_{level}": {s + 1: (curve, r) for s, r in enumerate(rs)} for level, rs in scores.items()}
+
+
+def test_the_factor_rule_needs_half_a_unit_and_two_of_three_seeds():
+    """Defaults' mean -17. A level helps when its mean is >= -16.5 and 2 of its 3 seeds end above -17; per factor the
+    helping level of largest effect is chosen."""
+    lines = benchmark.factor_table(
+        hand_made(
+            {
+                "default": [-17.0, -16.0, -18.0],
+                "lr_5e-4": [-16.4, -16.5, -16.6],  # +0.5, every seed above: helps
+                "lr_3e-3": [-15.0, -15.5, -16.0],  # +1.5: helps more, chosen
+                "tau_0.05": [-10.0, -18.0, -18.0],  # +1.67 from one seed: 1 of 3 above, does not help
+                "batch_1024": [-16.6, -16.6, -16.6],  # +0.4: too small
+                "noise_0.3": [-15.0, -15.0],  # two seeds: not judged yet
+            }
+        )
+    )
+    row = {line.split(" | ")[0].strip("| "): line for line in lines if line.startswith("| ")}
+    assert row["lr_5e-4"].endswith("| yes |") and row["lr_3e-3"].endswith("| yes |")
+    assert row["tau_0.05"].endswith("| no |") and row["batch_1024"].endswith("| no |")
+    assert row["noise_0.3"].endswith("| not yet (3 seeds) |")
+    assert lines[-1].endswith("chosen (the helping level of largest effect per factor): lr_3e-3")
+
+
+def test_plot_prints_the_tables_and_draws_the_curves(tmp_path, capsys):
+    out, figures = str(tmp_path / "out"), str(tmp_path / "figures")
+    args = args_of("--out", out, "--tasks", "spread", "--configs", "maddpg", "lizhi_matd3", "--seeds", "11", "12", "13")
+    rng = np.random.default_rng(0)
+    for job in benchmark.make_jobs(args):
+        better = 3.0 if job.name.startswith("maddpg") else 0.0
+        fake_run(out, job, list(-20 + better + rng.normal(size=3)), -15 + better + rng.normal())
+    with open(os.path.join(out, "reference.json"), "w") as f:
+        json.dump({"simple_spread_v3": {"assignment": {str(s): -8.8 for s in (11, 12, 13)}}, "commit": "abc"}, f)
+    benchmark.main(
+        args_of(
+            "--plot",
+            "--out",
+            out,
+            "--tasks",
+            "spread",
+            "--seeds",
+            "11",
+            "12",
+            "13",
+            "--reps",
+            "500",
+            "--figures-dir",
+            figures,
+            "--configs",
+            "maddpg",
+            "lizhi_matd3",
+        )
+    )
+    text = capsys.readouterr().out
+    assert "| maddpg_spread | 3 |" in text and "| lizhi_matd3_spread | 3 |" in text
+    assert "| reference: assignment | 3 | -8.80 |" in text
+    assert "| maddpg | lizhi_matd3 | 1.00 [1.00, 1.00] | better |" in text
+    assert os.path.isfile(os.path.join(figures, "benchmark_spread.png"))
+    assert "6 finished runs, 1.00 run-hours" in text

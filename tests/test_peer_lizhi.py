@@ -1,0 +1,199 @@
+"""experiments/lizhi_make_env.py (the peer's make_env over mpe2) and experiments/peer_lizhi.py (copy, patch, run, score),
+the latter with a stand-in peer: files with the real peer's interface (the lines the patch changes, its Actor, its
+save names, its console line), since the peer's code is not in this repository."""
+
+import os
+import re
+import sys
+import textwrap
+
+import lizhi_make_env
+import numpy as np
+import peer_lizhi
+import pytest
+import torch
+from plot import EVAL_LINE
+
+# the real peer's Actor (networks.py) and the lines of its main file that the patch replaces, around a stand-in run:
+# random actions through make_env (its first two episodes: the steps after them only count, to keep the test short), its
+# console line and its actors saved every 5000 steps as the peer saves them
+STAND_IN_NETWORKS = textwrap.dedent(
+    """
+    import torch
+    import torch.nn as nn
+    import torch.nn.functional as F
+
+
+    class Actor(nn.Module):
+        def __init__(self, args, agent_id):
+            super(Actor, self).__init__()
+            self.max_action = args.max_action
+            self.fc1 = nn.Linear(args.obs_dim_n[agent_id], args.hidden_dim)
+            self.fc2 = nn.Linear(args.hidden_dim, args.hidden_dim)
+            self.fc3 = nn.Linear(args.hidden_dim, args.action_dim_n[agent_id])
+
+        def forward(self, x):
+            x = F.relu(self.fc1(x))
+            x = F.relu(self.fc2(x))
+            return self.max_action * torch.tanh(self.fc3(x))
+    """
+)
+STAND_IN_MAIN = textwrap.dedent(
+    """
+    import argparse
+    import numpy as np
+    import torch
+    from make_env import make_env
+    from networks import Actor
+
+
+    class Runner:
+        def __init__(self, args, env_name, number, seed):
+            np.random.seed(seed)
+            torch.manual_seed(seed)
+            self.env, self.args, self.env_name = make_env(env_name, discrete=False), args, env_name
+            args.obs_dim_n = [s.shape[0] for s in self.env.observation_space]
+            args.action_dim_n = [s.shape[0] for s in self.env.action_space]
+            args.max_action, args.hidden_dim = 1.0, 64
+            self.actors = [Actor(args, i) for i in range(self.env.n)]
+
+        def run(self):
+            steps = 0
+            while steps < self.args.max_train_steps:
+                self.env.reset()
+                for _ in range(25):
+                    if steps < 50:
+                        self.env.step([np.random.uniform(-1, 1, s.shape) for s in self.env.action_space])
+                    steps += 1
+                    if steps % 5000 == 0:
+                        print(f"total_steps:{steps} \\t evaluate_reward:-1.0 \\t noise_std:0.1", flush=True)
+                        for i, actor in enumerate(self.actors):
+                            name = f"{self.args.algorithm}_actor_number_1_step_{int(steps / 1000)}k_agent_{i}.pth"
+                            torch.save(actor.state_dict(), f"./model/{self.env_name}/{name}")
+
+
+    if __name__ == '__main__':
+        parser = argparse.ArgumentParser("stand-in")
+        parser.add_argument("--max_train_steps", type=int, default=int(1e6))
+        parser.add_argument("--algorithm", type=str, default="MATD3")
+        args = parser.parse_args()
+
+        env_names = ["simple_speaker_listener", "simple_spread"]
+        env_index = 0
+        runner = Runner(args, env_name=env_names[env_index], number=1, seed=0)
+        runner.run()
+    """
+)
+
+
+def stand_in_peer(root):
+    folder = os.path.join(root, peer_lizhi.PEER_FOLDER)
+    os.makedirs(folder)
+    files = {"MADDPG_MATD3_main.py": STAND_IN_MAIN, "networks.py": STAND_IN_NETWORKS}
+    for name in peer_lizhi.PEER_FILES:
+        with open(os.path.join(folder, name), "w") as f:
+            f.write(files.get(name, ""))
+    return root
+
+
+@pytest.mark.parametrize("task", list(lizhi_make_env.TASKS))
+def test_the_shim_gives_mpe2_the_force_and_message_the_original_env_would(task):
+    """The original env (discrete=False) sets a mover's u to its action times 5 and a speaker's c to its action: through
+    the shim, mpe2's agents get the same force, and the message's affine image (c + 1) / 2."""
+    np.random.seed(0)
+    env = lizhi_make_env.make_env(task)
+    obs = env.reset()
+    assert [o.shape for o in obs] == [s.shape for s in env.observation_space]
+    actions = [np.random.uniform(-1, 1, s.shape) for s in env.action_space]
+    env.step(actions)
+    for agent, action in zip(env.world.agents, actions):
+        if agent.movable:
+            np.testing.assert_allclose(agent.action.u, 5 * action[:2], rtol=1e-6)
+        if not agent.silent:
+            np.testing.assert_allclose(agent.action.c, (action[-3:] + 1) / 2, rtol=1e-6)
+
+
+def test_the_shim_reports_no_done_at_the_time_limit_and_repeats_for_a_seed():
+    """done_n is mpe2's termination (never at the 25-step limit, as the original env): the peer bootstraps there;
+    the first reset draws mpe2's seed from numpy's global generator, so a seeded peer sees the same episodes."""
+    firsts = []
+    for _ in range(2):
+        np.random.seed(3)
+        env = lizhi_make_env.make_env("simple_spread")
+        firsts.append(env.reset()[0])
+        for _ in range(25):
+            _, rewards, done, _ = env.step([np.zeros(2)] * env.n)
+        assert done == [False] * env.n and len(rewards) == env.n
+    np.testing.assert_array_equal(*firsts)
+
+
+def test_the_shim_refuses_discrete_actions_and_unknown_tasks():
+    with pytest.raises(ValueError, match="continuous"):
+        lizhi_make_env.make_env("simple_spread", discrete=True)
+    with pytest.raises(ValueError, match="simple_tag"):
+        lizhi_make_env.make_env("simple_tag")
+
+
+def test_the_patch_changes_only_the_task_and_the_seed(tmp_path):
+    peer = stand_in_peer(str(tmp_path / "peer"))
+    args = peer_lizhi.parser().parse_args(
+        ["--peer-dir", peer, "--algorithm", "MADDPG", "--task", "simple_spread", "--seed", "5"]
+    )
+    args.work_dir = str(tmp_path / "work")
+    peer_lizhi.prepare(args)
+    with open(os.path.join(args.work_dir, "MADDPG_MATD3_main.py")) as f:
+        patched = f.read()
+    assert "env_index = env_names.index(args.env_name)" in patched and "seed=args.seed)" in patched
+    for old, new in peer_lizhi.PATCH:
+        patched = patched.replace(new, old)
+    assert patched == STAND_IN_MAIN  # undoing the patch gives the peer's file back
+    assert os.path.isdir(os.path.join(args.work_dir, "model", "simple_spread"))
+    with open(os.path.join(args.work_dir, "make_env.py")) as f, open(lizhi_make_env.__file__) as g:
+        assert f.read() == g.read()
+
+
+def test_a_peer_whose_main_file_changed_is_refused(tmp_path):
+    peer = stand_in_peer(str(tmp_path / "peer"))
+    with open(os.path.join(peer, peer_lizhi.PEER_FOLDER, "MADDPG_MATD3_main.py"), "w") as f:
+        f.write(STAND_IN_MAIN.replace("    env_index = 0\n", "    env_index = 1\n"))
+    argv = ["--peer-dir", peer, "--algorithm", "MATD3", "--task", "simple_spread", "--seed", "1"]
+    with pytest.raises(SystemExit, match="env_index = 0"):
+        peer_lizhi.main([*argv, "--work-dir", str(tmp_path / "work")])
+
+
+def test_bad_arguments_get_one_line(tmp_path):
+    argv = ["--peer-dir", str(tmp_path), "--algorithm", "MATD3", "--task", "simple_spread", "--seed", "-1"]
+    with pytest.raises(SystemExit) as exited:
+        peer_lizhi.main([*argv, "--total-timesteps", "7000"])
+    message = str(exited.value)
+    assert message.startswith("peer_lizhi.py: error:") and "\n" not in message
+    assert "git clone" in message and "--seed" in message and "multiple of 5000" in message
+
+
+def test_a_stand_in_peer_runs_and_is_scored_on_our_scale(tmp_path, capsys):
+    """Copy, patch, run (its lines echoed), then our evaluation of its saved actors at every --eval-frequency steps and
+    the final one, in our scripts' lines; the score is what maddpg.py's evaluate gives those actors."""
+    peer = stand_in_peer(str(tmp_path / "peer"))
+    work = str(tmp_path / "work")
+    argv = ["--peer-dir", peer, "--algorithm", "MATD3", "--task", "simple_speaker_listener", "--seed", "2"]
+    argv += ["--total-timesteps", "10000", "--eval-frequency", "5000", "--eval-episodes", "3", "--final-eval-episodes", "5"]
+    peer_lizhi.main([*argv, "--work-dir", work])
+    out = capsys.readouterr().out
+    assert "peer | total_steps:10000" in out
+    rows = [m.groups() for m in EVAL_LINE.finditer(out)]
+    assert [int(step) for step, _, _ in rows] == [5000, 10000]
+    assert all(int(re.search(r"SPS=(\d+)", line).group(1)) > 0 for line in out.splitlines() if line.startswith("global_step="))
+    final = re.search(r"final_eval: global_step=10000, episodes=5, eval_return=(\S+),", out)
+    assert final is not None
+
+    sys.path.insert(0, peer_lizhi.ROOT)
+    import flocking_env
+    from maddpg import evaluate
+
+    envs = flocking_env.make_vec_env("mpe2.simple_speaker_listener_v4", 5, 100_002, {"continuous_actions": True})
+    args = peer_lizhi.parser().parse_args([*argv, "--work-dir", work])
+    expected, _, _ = evaluate(peer_lizhi.PeerActors(args, envs, 10000), envs, torch.device("cpu"), 100_002)
+    assert float(final.group(1)) == pytest.approx(expected, abs=0.006)
+    # scoring again from the saved actors alone gives the same lines
+    peer_lizhi.main([*argv, "--work-dir", work, "--score-only"])
+    assert [m.groups() for m in EVAL_LINE.finditer(capsys.readouterr().out)] == rows
