@@ -11,7 +11,8 @@ S + 100000 (copy e gets S + 100000 + e), no noise, the mean over episodes of the
 episode return (`evaluate`, maddpg.py's evaluate without torch). A flying policy's gain is the best of GAINS on
 --tuning-episodes episodes from TUNING_SEED, a seed range no evaluation uses (checked), chosen before any judging
 episode is played. It prints which gain won and a markdown table (task, policy, the mean over seeds of the per-seed
-score, its min-max over seeds), and writes --out: {task: {policy: {seed: score}}}, plus "gains" ({task: {policy:
+score, its min-max over seeds), and writes --out: {task: {policy: {seed: score}}}, task as mpe2 names it
+(simple_spread_v3, simple_speaker_listener_v4: what experiments/mpe_benchmark.py reads), plus "gains" ({task: {policy:
 gain}}), "episodes", "tuning_seed", "tuning_episodes", "command" and "git_commit" (runner.git_commit()). The judging
 seeds' episodes overlap, as the scripts' do: seed S plays episodes S + 100000 to S + 100255, so seeds 11 and 15 share
 252 of their 256 and a deterministic policy's min-max over seeds is narrow.
@@ -231,24 +232,25 @@ def main(args):
     check(args)
     results, all_gains, rows = {}, {}, []
     for task, policies in POLICIES.items():
+        task_name = task.removeprefix("mpe2.")
         tuning_envs = flocking_env.make_vec_env(task, args.tuning_episodes, TUNING_SEED, ENV_KWARGS)
         gains = {}
         for name in policies:
             if name in TUNED:  # every gain chosen before a judging episode is played
                 gains[name], scores = tune_gain(task, name, tuning_envs)
                 tried = ", ".join(f"{gain:g}: {score:.2f}" for gain, score in scores.items())
-                print(f"{task} {name}: gain {gains[name]:g} (tuning return at each gain, {tried})", flush=True)
+                print(f"{task_name} {name}: gain {gains[name]:g} (tuning return at each gain, {tried})", flush=True)
         envs = flocking_env.make_vec_env(task, args.episodes, None, ENV_KWARGS)
-        results[task], all_gains[task] = {}, gains
+        results[task_name], all_gains[task_name] = {}, gains
         for name, make_policy in policies.items():
             scores = {}
             for seed in args.seeds:
                 eval_seed = seed + EVAL_SEED_OFFSET
                 policy = make_policy(envs, gains.get(name), np.random.default_rng(eval_seed))
                 scores[str(seed)] = float(evaluate(policy, envs, eval_seed))
-            results[task][name] = scores
+            results[task_name][name] = scores
             values = list(scores.values())
-            rows.append(f"| {task} | {name} | {np.mean(values):.2f} | {min(values):.2f} to {max(values):.2f} |")
+            rows.append(f"| {task_name} | {name} | {np.mean(values):.2f} | {min(values):.2f} to {max(values):.2f} |")
     print(f"\nper-agent mean episode return, {args.episodes} episodes of each seed {', '.join(map(str, args.seeds))}\n")
     print("| task | policy | mean over seeds | min to max over seeds |\n|---|---|---|---|")
     print("\n".join(rows))

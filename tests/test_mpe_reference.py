@@ -122,16 +122,16 @@ def test_main_scores_each_seeds_evaluation_episodes_as_maddpgs_evaluate_does(tmp
     out = tmp_path / "reference.json"
     assert ref.main(ref.Args(episodes=3, seeds=(11, 14), tuning_episodes=2, out=str(out))) == 0
     results = json.loads(out.read_text())
-    assert "| mpe2.simple_spread_v3 | assignment |" in capsys.readouterr().out
-    assert set(results) >= {ref.SPREAD, ref.SPEAKER_LISTENER, "gains", "command", "git_commit"}
+    assert "| simple_spread_v3 | assignment |" in capsys.readouterr().out
+    assert set(results) >= {"simple_spread_v3", "simple_speaker_listener_v4", "gains", "command", "git_commit"}
     for task, policies in ref.POLICIES.items():
-        envs = flocking_env.make_vec_env(task, 3, None, KWARGS)
+        envs, name_in_json = flocking_env.make_vec_env(task, 3, None, KWARGS), task.removeprefix("mpe2.")
         for name, make_policy in policies.items():
             for seed in (11, 14):
-                gain = results["gains"][task].get(name)
+                gain = results["gains"][name_in_json].get(name)
                 policy = make_policy(envs, gain, np.random.default_rng(seed + 100_000))
                 expected, _, _ = maddpg.evaluate(as_actor(policy), envs, "cpu", seed + 100_000)
-                assert results[task][name][str(seed)] == pytest.approx(expected, rel=1e-12), (task, name, seed)
+                assert results[name_in_json][name][str(seed)] == pytest.approx(expected, rel=1e-12), (task, name, seed)
 
 
 def test_check_refuses_judging_seeds_whose_episodes_overlap_the_tuning_episodes():
