@@ -208,12 +208,12 @@ def references(args):
     with open(path) as f:
         scores = json.load(f)
     seeds = [str(s) for s in args.seeds or (11, 12, 13, 14, 15)]
-    tasks = {name.removeprefix("simple_").removesuffix("_v3").removesuffix("_v4"): v for name, v in scores.items()}
-    return {
-        task: {p: float(np.mean([v[s] for s in seeds if s in v])) for p, v in policies.items() if isinstance(v, dict)}
-        for task, policies in tasks.items()
-        if isinstance(policies, dict)
-    }
+    means = {}
+    for task, module in TASKS.items():
+        for policy, by_seed in scores.get(module.split(".")[-1], {}).items():
+            if all(s in by_seed for s in seeds):
+                means.setdefault(task, {})[policy] = float(np.mean([by_seed[s] for s in seeds]))
+    return means
 
 
 def draw(runs, path, title, lines=()):
