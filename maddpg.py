@@ -12,8 +12,9 @@ critic input is built for the whole minibatch at once, so a training update has 
 All agents share one minibatch per update (as in the original MADDPG code). Each update follows the paper's
 Algorithm 1: actors, then critics, then soft target updates; with `--policy-frequency k` the actors and the targets
 move only every k-th update (TD3's delay, the default 1 is MADDPG's every update).
-`global_step` counts environment transitions: each vector step adds num_envs of them and makes one update
-(`--num-envs 4` takes 4x fewer updates per transition than `--num-envs 1`).
+`global_step` counts environment transitions: each vector step adds num_envs of them and makes `--updates-per-step`
+updates, each on its own minibatch (at the default 1, `--num-envs 4` takes 4x fewer updates per transition than
+`--num-envs 1`).
 """
 
 import json
@@ -78,7 +79,7 @@ class Args:
     critic_learning_rate: float = 1e-3
     """the learning rate of the critics' optimizer"""
     num_envs: int = 4
-    """the number of parallel environments; each vector step adds num_envs transitions and makes one update"""
+    """the number of parallel environments; each vector step adds num_envs transitions and makes --updates-per-step updates"""
     buffer_size: int = int(1e6)
     """the replay memory buffer size (transitions)"""
     gamma: float = 0.95
@@ -87,6 +88,13 @@ class Args:
     """target smoothing coefficient"""
     batch_size: int = 256
     """the batch size of samples from the replay memory"""
+    updates_per_step: int = 1
+    """the number of updates per vector step, each on its own minibatch (K updates per num_envs transitions)"""
+    hidden_size: int = 64
+    """the width of every hidden layer of the actors and critics"""
+    max_grad_norm: float | None = None
+    """if set, each agent's gradient norm is clipped to this before every optimizer step, over all the networks that
+    optimizer steps (its actor; its critic, twins together): torch.nn.utils.clip_grad_norm_ per agent; off by default"""
     exploration_noise: float = 0.1
     """the scale of the Gaussian exploration noise (times half the action range), in [0, 1]: above 1 most actions would
     be clipped to the bounds"""
@@ -118,6 +126,8 @@ def check_args(args):
     positive = ["batch_size", "buffer_size", "num_envs", "eval_frequency", "eval_episodes", "policy_frequency"]
     positive += ["actor_learning_rate", "critic_learning_rate"]
     positive += [] if args.final_eval_episodes is None else ["final_eval_episodes"]
+    positive += ["updates_per_step", "hidden_size"]
+    positive += [] if args.max_grad_norm is None else ["max_grad_norm"]
     for name in positive:
         if not getattr(args, name) > 0:
             refuse(name, f"must be > 0, got {getattr(args, name)}")
@@ -131,10 +141,12 @@ def check_args(args):
         refuse("learning_starts", f"must be >= 0, got {args.learning_starts}")
     if not args.eval_only and args.num_envs > 0 and args.total_timesteps >= args.num_envs:
         first, last = args.learning_starts // args.num_envs + 1, args.total_timesteps // args.num_envs  # updating iterations
+        k = max(args.updates_per_step, 1)  # updates per iteration, numbered from 1 at iteration 1 (the loop's update_number)
+        first_update, last_update = (first - 1) * k + 1, last * k
         if last < first:
             refuse("learning_starts", f"({args.learning_starts}) leaves no update in --total-timesteps {args.total_timesteps}")
-        elif args.policy_frequency > 0 and last // args.policy_frequency * args.policy_frequency < first:
-            updates = last - first + 1
+        elif args.policy_frequency > 0 and last_update // args.policy_frequency * args.policy_frequency < first_update:
+            updates = last_update - first_update + 1
             refuse(
                 "policy_frequency", f"({args.policy_frequency}) falls on none of the {updates} updates: no actor would move"
             )
@@ -201,8 +213,9 @@ def check_memory(args, device):
         n, obs_dim, act_dim = envs.n_agents, envs.obs_dim, envs.act_dim
     final_episodes = args.eval_episodes if args.final_eval_episodes is None else args.final_eval_episodes
     transitions = 0 if args.eval_only else min(args.buffer_size, args.total_timesteps)  # what the buffer can ever hold
-    critic = n * (n * (obs_dim + act_dim) * 64 + 64 * 64 + 64 + 129)  # per agent: fc1 to fc3 with biases
-    actor = n * (obs_dim * 64 + 64 * 64 + 64 * act_dim + 128 + act_dim)
+    h = args.hidden_size
+    critic = n * (n * (obs_dim + act_dim) * h + h * h + h + 2 * h + 1)  # per agent: fc1 to fc3 with biases
+    actor = n * (obs_dim * h + h * h + h * act_dim + 2 * h + act_dim)
     parts = {  # bytes, float32
         "replay buffer": 4 * transitions * n * (2 * obs_dim + act_dim + 2),
         "networks": 4 * 5 * (2 * critic + actor),  # weights, targets, gradients, Adam's two moments
@@ -244,12 +257,12 @@ class StackedLinear(nn.Module):
 class QNetwork(nn.Module):
     """The n centralized critics: each agent's joint (observation, action) input (n, B, in) -> Q values (n, B)."""
 
-    def __init__(self, envs):
+    def __init__(self, envs, hidden_size=64):
         super().__init__()
         n = envs.n_agents
-        self.fc1 = StackedLinear(n, n * (envs.obs_dim + envs.act_dim), 64)
-        self.fc2 = StackedLinear(n, 64, 64)
-        self.fc3 = StackedLinear(n, 64, 1)
+        self.fc1 = StackedLinear(n, n * (envs.obs_dim + envs.act_dim), hidden_size)
+        self.fc2 = StackedLinear(n, hidden_size, hidden_size)
+        self.fc3 = StackedLinear(n, hidden_size, 1)
 
     def forward(self, x, a):
         x = F.relu(self.first_layer(x, a), inplace=True)
@@ -265,12 +278,12 @@ class QNetwork(nn.Module):
 class Actor(nn.Module):
     """The n decentralized actors: observations (n, B, obs_dim) -> actions (n, B, act_dim) within each Box."""
 
-    def __init__(self, envs):
+    def __init__(self, envs, hidden_size=64):
         super().__init__()
         n = envs.n_agents
-        self.fc1 = StackedLinear(n, envs.obs_dim, 64)
-        self.fc2 = StackedLinear(n, 64, 64)
-        self.fc_mu = StackedLinear(n, 64, envs.act_dim)
+        self.fc1 = StackedLinear(n, envs.obs_dim, hidden_size)
+        self.fc2 = StackedLinear(n, hidden_size, hidden_size)
+        self.fc_mu = StackedLinear(n, hidden_size, envs.act_dim)
         low, high = torch.as_tensor(envs.action_low), torch.as_tensor(envs.action_high)  # (n, act_dim)
         self.register_buffer("action_scale", ((high - low) / 2.0)[:, None, :])
         self.register_buffer("action_bias", ((high + low) / 2.0)[:, None, :])
@@ -350,6 +363,20 @@ def check_finite(name, value):
         raise FloatingPointError(f"non-finite {name} {whose} ({value[agent].item()})")
 
 
+def clip_grad_norm_per_agent(parameters, max_norm):
+    """torch.nn.utils.clip_grad_norm_ for each agent on its own: every parameter holds the agents' weights stacked along
+    dim 0, and agent i's gradient norm is over its slice [i] of all of them (a network of one slice, DE's global critic,
+    is clipped as one). Each agent's slices are scaled by clamp(max_norm / (norm_i + 1e-6), max=1.0), as clip_grad_norm_
+    scales a network's gradients; max_norm None (the default) does nothing."""
+    if max_norm is None:
+        return
+    grads = [p.grad for p in parameters if p.grad is not None]
+    per_tensor = torch.stack([torch.linalg.vector_norm(g.flatten(1), dim=1) for g in grads])  # (tensors, n_agents)
+    scale = (max_norm / (torch.linalg.vector_norm(per_tensor, dim=0) + 1e-6)).clamp(max=1.0)  # (n_agents,)
+    for g in grads:
+        g.mul_(scale.view(-1, *(1,) * (g.dim() - 1)))
+
+
 def update(
     data,
     actor,
@@ -376,6 +403,7 @@ def update(
         check_finite("losses/actor_loss", actor_loss)
         actor_optimizer.zero_grad()
         actor_loss.sum().backward()
+        clip_grad_norm_per_agent(actor.parameters(), args.max_grad_norm)
         actor_optimizer.step()
         qf1.requires_grad_(True)
         logs["losses/actor_loss"] = actor_loss.detach()
@@ -390,6 +418,7 @@ def update(
     check_finite("losses/qf1_loss", qf1_loss)  # a non-finite Q value or target makes its loss non-finite
     q_optimizer.zero_grad()
     qf1_loss.sum().backward()
+    clip_grad_norm_per_agent(qf1.parameters(), args.max_grad_norm)
     q_optimizer.step()
     logs["losses/qf1_values"] = qf1_a_values.detach().mean(1)
     logs["losses/qf1_loss"] = qf1_loss.detach()
@@ -541,16 +570,16 @@ if __name__ == "__main__":
     eval_envs = make_env(args, args.eval_episodes, eval_seed, args.capture_video)
 
     # ALGO LOGIC: initialize agent here:
-    actor = Actor(envs).to(device)
-    qf1 = QNetwork(envs).to(device)
+    actor = Actor(envs, args.hidden_size).to(device)
+    qf1 = QNetwork(envs, args.hidden_size).to(device)
     networks = {  # what --save-model writes and --load-model reads
         "actor": actor,
         "qf1": qf1,
     }
     if args.load_model is not None:
         load_checkpoint(args.load_model, networks, args, envs, device)
-    target_actor = Actor(envs).to(device)
-    qf1_target = QNetwork(envs).to(device)
+    target_actor = Actor(envs, args.hidden_size).to(device)
+    qf1_target = QNetwork(envs, args.hidden_size).to(device)
     target_actor.load_state_dict(actor.state_dict())
     qf1_target.load_state_dict(qf1.state_dict())
     q_optimizer = optim.Adam(qf1.parameters(), lr=args.critic_learning_rate, fused=True)
@@ -635,20 +664,22 @@ if __name__ == "__main__":
             if global_step > args.learning_starts:
                 if global_step - args.num_envs <= args.learning_starts:  # the first update: the ETA's speed counts from here
                     learning_start = (time.time(), global_step)
-                data = rb.sample(args.batch_size)
-                update_actor = iteration % args.policy_frequency == 0
-                logs = update(
-                    data,
-                    actor,
-                    qf1,
-                    target_actor,
-                    qf1_target,
-                    actor_optimizer,
-                    q_optimizer,
-                    args,
-                    update_actor,
-                )
-                if iteration % 100 == 0:
+                for k in range(args.updates_per_step):  # each update on its own minibatch
+                    update_number = (iteration - 1) * args.updates_per_step + k + 1  # = iteration at one per step
+                    data = rb.sample(args.batch_size)
+                    update_actor = update_number % args.policy_frequency == 0
+                    logs = update(
+                        data,
+                        actor,
+                        qf1,
+                        target_actor,
+                        qf1_target,
+                        actor_optimizer,
+                        q_optimizer,
+                        args,
+                        update_actor,
+                    )
+                if iteration % 100 == 0:  # the last update's logs
                     for tag, value in logs.items():
                         writer.add_scalar(tag, value.mean().item(), global_step)
                     writer.add_scalar("charts/SPS", int(global_step / (time.time() - start_time)), global_step)

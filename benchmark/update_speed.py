@@ -358,7 +358,7 @@ def page_faults():
 
 def update_args():
     """The arguments every script's update() reads, with every mechanism on (seac_lambda 1, the help loss and its gate)."""
-    args = SimpleNamespace(gamma=0.95, tau=0.01, global_reward=False, policy_noise=0.2, noise_clip=0.5)
+    args = SimpleNamespace(gamma=0.95, tau=0.01, global_reward=False, policy_noise=0.2, noise_clip=0.5, max_grad_norm=None)
     args.__dict__.update(eta=0.05, beta=2.0, no_selectivity=False, no_marl=False, seac_lambda=1.0, alpha_from_grad=False)
     return args
 

@@ -20,7 +20,7 @@ def networks(envs, seed=0):
 
 def base_args(**overrides):
     """Every script's update() arguments (the variants' extra knobs at their defaults)."""
-    args = dict(gamma=0.9, tau=0.01, global_reward=False, policy_noise=0.2, noise_clip=0.5)
+    args = dict(gamma=0.9, tau=0.01, global_reward=False, policy_noise=0.2, noise_clip=0.5, max_grad_norm=None)
     args |= dict(eta=0.05, beta=2.0, no_selectivity=False, no_marl=False, alpha_from_grad=False)
     args |= dict(seac_lambda=1.0)
     return SimpleNamespace(**{**args, **overrides})
@@ -59,7 +59,7 @@ def test_update_critic_loss_and_target_by_hand():
     envs = fake_envs()
     data = batch()
     actor, qf1, target_actor, qf1_target = networks(envs)
-    args = SimpleNamespace(gamma=0.9, tau=0.01, global_reward=False)
+    args = SimpleNamespace(gamma=0.9, tau=0.01, global_reward=False, max_grad_norm=None)
     with torch.no_grad():
         next_a = [target_actor(data.next_observations)[i] for i in range(3)]
         joint_next = torch.cat(list(data.next_observations) + next_a, -1)
@@ -97,7 +97,7 @@ def test_global_reward_trains_every_critic_on_the_sum():
         actor, qf1, target_actor, qf1_target = networks(envs)
         a_opt = torch.optim.Adam(actor.parameters(), lr=1e-3)
         q_opt = torch.optim.Adam(qf1.parameters(), lr=1e-3)
-        args = SimpleNamespace(gamma=0.9, tau=0.01, global_reward=global_reward)
+        args = SimpleNamespace(gamma=0.9, tau=0.01, global_reward=global_reward, max_grad_norm=None)
         logs.append(maddpg.update(d, actor, qf1, target_actor, qf1_target, a_opt, q_opt, args, True))
     torch.testing.assert_close(logs[0]["losses/qf1_loss"], logs[1]["losses/qf1_loss"])
 

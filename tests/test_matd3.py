@@ -13,7 +13,7 @@ import mh_matd3
 
 
 def td3_args(**overrides):
-    args = dict(gamma=0.9, tau=0.01, global_reward=False, policy_noise=0.2, noise_clip=0.5)
+    args = dict(gamma=0.9, tau=0.01, global_reward=False, policy_noise=0.2, noise_clip=0.5, max_grad_norm=None)
     args |= dict(eta=0.05, beta=2.0, no_selectivity=False, no_marl=False, alpha_from_grad=False)
     return SimpleNamespace(**{**args, **overrides})
 

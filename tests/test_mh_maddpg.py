@@ -23,6 +23,7 @@ def mh_args(**overrides):
         no_selectivity=False,
         no_marl=False,
         alpha_from_grad=False,
+        max_grad_norm=None,
     )
     return SimpleNamespace(**{**args, **overrides})
 

@@ -10,7 +10,7 @@ from helpers import ROOT, SCRIPTS
 
 # every script has these, word for word
 CORE = ["make_env", "StackedLinear", "QNetwork", "Actor", "joint", "joint_with_own", "ReplayBufferSamples"]
-CORE += ["ReplayBuffer", "evaluate"]
+CORE += ["ReplayBuffer", "evaluate", "clip_grad_norm_per_agent"]
 # what a variant may change: its knobs, their checks (make_env checks the env it needs) and the update itself
 VARIANT = {"Args", "check_args", "make_env", "update"}
 
