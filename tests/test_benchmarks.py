@@ -7,6 +7,7 @@ import shutil
 import subprocess
 import sys
 from types import SimpleNamespace
+from unittest import mock
 
 import pytest
 from helpers import ROOT
@@ -94,3 +95,49 @@ def test_bad_flags_are_refused_in_one_line_before_any_timing(argv, message, caps
         update_speed_module().main(argv)
     out, err = capsys.readouterr()
     assert exit_.value.code == 2 and out == "" and err.splitlines()[-1] == f"update_speed.py: error: {message}", err
+
+
+def test_step_share_prints_every_part_of_a_vector_step_and_totals_that_add_up(capsys):
+    step_share = os.path.join(ROOT, "benchmark", "step_share.py")
+    argv = ["--env-id", "mpe2.simple_spread_v3", "flocking_v0", "--scripts", "maddpg", "matd3.py", "--num-envs", "2"]
+    argv += ["--updates-per-step", "1", "3", "--seconds", "0.01", "--repeats", "1", "--buffer-size", "300"]
+    result = subprocess.run([sys.executable, step_share, *argv], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    number, head = r"([\d.]+)", r"(\S+) script=(\w+\.py) num_envs=2 part="
+    part_line = re.compile(head + r"(\w+) " + " ".join(f"{key}={number}" for key in ("ms", "share", "alone_ms")))
+    keys = "ms sps env_share update_share alone_ms alone_sps".split()
+    total_line = re.compile(head + r"total updates_per_step=(\d+) " + " ".join(f"{key}={number}" for key in keys))
+    parts = [m.groups() for m in map(part_line.fullmatch, result.stdout.splitlines()) if m]
+    totals = [m.groups() for m in map(total_line.fullmatch, result.stdout.splitlines()) if m]
+    rows = [(env, script) for env in ("mpe2.simple_spread_v3", "flocking_v0") for script in ("maddpg.py", "matd3.py")]
+    names = ["env_step", "act", "rb_add", "rb_sample", "update"]
+    assert [p[:3] for p in parts] == [row + (name,) for row in rows for name in names], result.stdout
+    assert [t[:3] for t in totals] == [row + (k,) for row in rows for k in ("1", "3")], result.stdout
+    assert len(parts) + len(totals) + 1 == len(result.stdout.splitlines()) and result.stdout.startswith("# torch")
+    for i, row in enumerate(rows):
+        ms = {p[2]: float(p[3]) for p in parts[5 * i : 5 * i + 5]}
+        alone = {p[2]: float(p[5]) for p in parts[5 * i : 5 * i + 5]}
+        assert abs(sum(float(p[4]) for p in parts[5 * i : 5 * i + 5]) - 1) < 1e-3, row
+        assert min(ms.values()) > 0 and min(alone.values()) > 0, row
+        for k, total, sps, env_share, update_share, alone_total, alone_sps in (
+            (int(t[2]), *map(float, t[3:])) for t in totals[2 * i : 2 * i + 2]
+        ):
+            for times, printed, rate in ((ms, total, sps), (alone, alone_total, alone_sps)):
+                expected = times["env_step"] + times["act"] + times["rb_add"] + k * (times["rb_sample"] + times["update"])
+                assert printed == pytest.approx(expected, rel=1e-3, abs=1e-3), row
+                assert rate == pytest.approx(2000 / printed, abs=1), row
+            assert env_share == pytest.approx(ms["env_step"] / total, abs=1e-3), row
+            assert update_share == pytest.approx(k * (ms["rb_sample"] + ms["update"]) / total, abs=1e-3), row
+    sys.path.insert(0, os.path.dirname(step_share))
+    with mock.patch.dict(os.environ):  # its import sets OMP_NUM_THREADS for its own runs, not for the tests after this
+        import step_share as module
+
+    for bad, message in [
+        (["--scripts", "nope"], "--scripts nope: not a script"),
+        (["--env-id", "nope"], "--env-id nope: unknown env id"),
+        (["--updates-per-step", "0"], "--updates-per-step must be >= 1, got 0"),
+        (["--buffer-size", "10"], "--buffer-size must be >= the batch size (256), got 10"),
+    ]:
+        with pytest.raises(SystemExit):
+            module.main(bad + ["--seconds", "0.01"])
+        assert message in capsys.readouterr().err.splitlines()[-1]
