@@ -15,11 +15,25 @@ the peer's own episode_limit of 25 ends each episode, where mpe2's max_cycles (2
 (spread: each agent's mix of the shared and its own collision term, local_ratio 0.5), the ones our scripts learn from.
 The first reset seeds mpe2 from numpy's global generator, which the peer seeds with its --seed (the original envs
 drew every episode from that generator), so a run is repeatable for a fixed seed.
+
+Resuming (ours, not the peer's: a 300k-step run takes longer than a sitting here). With PEER_CHECKPOINT set (by
+experiments/peer_lizhi.py), the training env's reset, called by the peer's `Runner.run` at each episode's start, writes
+the run's whole state every PEER_CHECKPOINT_EVERY steps (and at once on SIGTERM, then exits 143): the agents' networks
+and optimizers (state dicts, MATD3's actor_pointer), the filled rows of the replay buffer, total_steps, noise_std, the
+evaluation returns, numpy's and torch's global generators and both envs' mpe2 generators. A new process with the file
+there restores it at its first reset (the one of the evaluation `run` starts with, which then evaluates the restored
+actors at the restored step, as the run did there: its line printed again, the same actors saved again) and, at the
+training env's first reset, puts back the generators and the evaluation list as they were at the checkpoint, so the
+rest of the run is the one the uninterrupted run would have made (tests/test_peer_lizhi.py checks it, bit for bit).
 """
 
 import importlib
+import os
+import signal
+import sys
 
 import numpy as np
+import torch
 from gymnasium import spaces
 
 TASKS = {"simple_spread": "mpe2.simple_spread_v3", "simple_speaker_listener": "mpe2.simple_speaker_listener_v4"}
@@ -41,6 +55,98 @@ def to_mpe2(action, agent, world):
     return np.concatenate([force, c], axis=-1)
 
 
+CHECKPOINT = os.environ.get("PEER_CHECKPOINT")
+CHECKPOINT_EVERY = int(os.environ.get("PEER_CHECKPOINT_EVERY", "25000"))
+
+
+class Resume:
+    """The checkpoint of the peer's run (module docstring): what to save, and the two steps of restoring it."""
+
+    envs = []  # every MultiAgentEnv of this process, in the order made: the Runner's training env, then its evaluation env
+    checked = False  # whether this process has looked for a checkpoint to resume (at its first reset)
+    saved = None  # the checkpoint restored in this process, until the training env's first reset has put back its rest
+    stop = False  # SIGTERM came: save at the next episode's start and exit
+
+    @classmethod
+    def on_reset(cls, env, runner):
+        if CHECKPOINT is None or runner is None or not hasattr(runner, "agent_n"):
+            return
+        if not cls.checked and os.path.exists(CHECKPOINT):
+            cls.restore(runner)
+        cls.checked = True
+        if env is not cls.envs[0]:
+            return
+        if cls.saved is not None:  # the restored run's first training episode: back to the state at the checkpoint
+            runner.evaluate_rewards = list(cls.saved["evaluate_rewards"])
+            cls.set_generators(cls.saved)
+            cls.saved = None
+        elif cls.stop or (runner.total_steps % CHECKPOINT_EVERY == 0 and runner.total_steps > 0):
+            cls.save(runner)
+        if cls.stop:
+            print(f"make_env: stopped at step {runner.total_steps}, saved to {CHECKPOINT}", flush=True)
+            sys.exit(143)
+
+    @staticmethod
+    def objects_of(agent):
+        return {k: v for k, v in vars(agent).items() if isinstance(v, (torch.nn.Module, torch.optim.Optimizer))}
+
+    @classmethod
+    def save(cls, runner):
+        buffer, size = runner.replay_buffer, runner.replay_buffer.current_size
+        state = {
+            "total_steps": runner.total_steps,
+            "noise_std": runner.noise_std,
+            "evaluate_rewards": list(runner.evaluate_rewards),
+            "agents": [
+                {
+                    "objects": {k: v.state_dict() for k, v in cls.objects_of(agent).items()},
+                    "plain": {k: v for k, v in vars(agent).items() if isinstance(v, (int, float)) and not isinstance(v, bool)},
+                }
+                for agent in runner.agent_n
+            ],
+            "buffer": {
+                "count": buffer.count,
+                "current_size": size,
+                "arrays": {k: [a[:size].copy() for a in v] for k, v in vars(buffer).items() if isinstance(v, list)},
+            },
+            "numpy": np.random.get_state(),
+            "torch": torch.get_rng_state(),
+            "envs": [env.env.unwrapped.np_random.bit_generator.state for env in cls.envs],
+        }
+        torch.save(state, CHECKPOINT + ".tmp")
+        os.replace(CHECKPOINT + ".tmp", CHECKPOINT)
+
+    @classmethod
+    def restore(cls, runner):
+        state = torch.load(CHECKPOINT, weights_only=False)  # written by this file's save: numpy arrays and states
+        for agent, saved in zip(runner.agent_n, state["agents"]):
+            for name, obj in cls.objects_of(agent).items():
+                obj.load_state_dict(saved["objects"][name])
+            vars(agent).update(saved["plain"])
+        buffer, size = runner.replay_buffer, state["buffer"]["current_size"]
+        for name, arrays in state["buffer"]["arrays"].items():
+            for stored, saved in zip(getattr(buffer, name), arrays):
+                stored[:size] = saved
+        buffer.count, buffer.current_size = state["buffer"]["count"], size
+        runner.total_steps, runner.noise_std = state["total_steps"], state["noise_std"]
+        runner.evaluate_rewards = list(state["evaluate_rewards"])
+        cls.set_generators(state)
+        cls.saved = state
+        print(f"make_env: resumed at step {state['total_steps']} from {CHECKPOINT}", flush=True)
+
+    @classmethod
+    def set_generators(cls, state):
+        np.random.set_state(state["numpy"])
+        torch.set_rng_state(state["torch"])
+        for env, saved in zip(cls.envs, state["envs"]):
+            env.env.unwrapped.np_random.bit_generator.state = saved
+            env.seeded = True
+
+
+if CHECKPOINT is not None:
+    signal.signal(signal.SIGTERM, lambda signum, frame: setattr(Resume, "stop", True))
+
+
 class MultiAgentEnv:
     """One mpe2 parallel env behind the original particle envs' list API."""
 
@@ -55,8 +161,10 @@ class MultiAgentEnv:
         dims = peer_action_dims(self.world)
         self.action_space = [spaces.Box(-1.0, 1.0, (d,), np.float32) for d in dims]
         self.seeded = False
+        Resume.envs.append(self)
 
     def reset(self):
+        Resume.on_reset(self, sys._getframe(1).f_locals.get("self"))  # the caller: the peer's Runner.run or evaluate_policy
         seed = None if self.seeded else int(np.random.randint(2**31))
         self.seeded = True
         obs, _ = self.env.reset(seed=seed)

@@ -20,15 +20,25 @@ each actor saved at a multiple of --eval-frequency is evaluated as our scripts e
 agents of each agent's return), printed as our scripts print it (`global_step=..., SPS=..., eval_return=...`, SPS
 being the peer's training speed at that step), and the last one on --final-eval-episodes episodes (`final_eval: ...`),
 so experiments/plot.py and the benchmark's tables read a peer's log as a run of ours.
+
+A 300k-step run of the peer takes about 3 hours here (its replay buffer samples each agent's minibatch with
+np.random.choice(replace=False) over the whole buffer, about 5 ms at 300k transitions, three times a step), longer than
+a sitting: the shim checkpoints the run every --checkpoint-every steps and on SIGTERM (experiments/lizhi_make_env.py
+says what it saves), and a rerun of the same command (same flags, peer commit and shim) resumes the earlier attempt's
+checkpoint, bit for bit the run it would have been; anything else starts the work folder afresh. The checkpoint is
+removed once the run is whole and scored.
 """
 
 import argparse
-import glob
 import importlib
 import importlib.util
+import json
+import math
 import os
+import pickle
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -70,6 +80,9 @@ def parser():
     p.add_argument("--eval-episodes", type=int, default=32, help="episodes of each scored evaluation")
     p.add_argument("--final-eval-episodes", type=int, default=256, help="episodes of the last actors' evaluation")
     p.add_argument("--score-only", action="store_true", help="score the actors of an earlier run in --work-dir, run nothing")
+    p.add_argument(
+        "--checkpoint-every", type=int, default=25_000, help="steps between the run's checkpoints (a multiple of 25)"
+    )
     return p
 
 
@@ -82,6 +95,8 @@ def check(args):
         errors.append(f"--seed must be in [0, 2**31), got {args.seed}")
     if args.total_timesteps < 5000 or args.total_timesteps % 5000:
         errors.append(f"--total-timesteps must be a positive multiple of 5000 (it saves then), got {args.total_timesteps}")
+    if args.checkpoint_every < 25 or args.checkpoint_every % 25:
+        errors.append(f"--checkpoint-every must be a positive multiple of 25 (an episode), got {args.checkpoint_every}")
     if args.eval_frequency < 5000 or args.eval_frequency % 5000:
         errors.append(f"--eval-frequency must be a positive multiple of 5000, got {args.eval_frequency}")
     if min(args.eval_episodes, args.final_eval_episodes) < 1:
@@ -100,8 +115,26 @@ def peer_commit(peer_dir):
     return out.stdout.strip() if out.returncode == 0 else "unknown"
 
 
+def attempt_of(args, commit):
+    """What a work folder's checkpoint is valid for: the run's flags, the peer's commit, the shim's text."""
+    with open(os.path.join(HERE, "lizhi_make_env.py")) as f:
+        shim = f.read()
+    keys = ("algorithm", "task", "seed", "total_timesteps", "checkpoint_every")
+    return {**{k: getattr(args, k) for k in keys}, "peer_commit": commit, "shim": shim}
+
+
 def prepare(args):
-    """A fresh --work-dir holding the peer's files, the shim and the patch; returns the peer's commit."""
+    """--work-dir ready to run: the one of an earlier attempt of this same run if it left a checkpoint (returns the
+    step to resume at), else a fresh one holding the peer's files, the shim and the patch (returns 0)."""
+    attempt = attempt_of(args, peer_commit(args.peer_dir))
+    try:
+        with open(os.path.join(args.work_dir, "attempt.json")) as f:
+            earlier = json.load(f)
+        state = torch.load(os.path.join(args.work_dir, "checkpoint.pt"), map_location="cpu", weights_only=False)
+        if earlier == attempt:
+            return state["total_steps"]
+    except (OSError, ValueError, RuntimeError, EOFError, KeyError, pickle.UnpicklingError):
+        pass  # no earlier attempt of this run, or one without a whole checkpoint: start afresh
     shutil.rmtree(args.work_dir, ignore_errors=True)
     os.makedirs(os.path.join(args.work_dir, "model", args.task))
     os.makedirs(os.path.join(args.work_dir, "data_train"))
@@ -117,21 +150,46 @@ def prepare(args):
         text = text.replace(old, new)
     with open(main_path, "w") as f:
         f.write(text)
-    return peer_commit(args.peer_dir)
+    with open(os.path.join(args.work_dir, "attempt.json"), "w") as f:
+        json.dump(attempt, f)
+    return 0
 
 
-def run_peer(args):
-    """Run the peer in --work-dir, echoing its lines; returns {step: seconds since start} of its evaluation lines."""
+def read_times(work_dir, until=math.inf):
+    """{step: training seconds at it} from work_dir/times.txt, up to step until."""
+    try:
+        with open(os.path.join(work_dir, "times.txt")) as f:
+            rows = [line.split() for line in f if line.strip()]
+    except OSError:
+        return {}
+    return {int(step): float(t) for step, t in rows if int(step) <= until}
+
+
+def run_peer(args, resume_at):
+    """Run the peer in --work-dir (resumed at step resume_at from its checkpoint, or from the start), echoing its lines;
+    each evaluation line's step and the training seconds so far go to work_dir/times.txt (earlier attempts' seconds up
+    to the checkpoint, then this one's). SIGTERM goes on to the peer, which saves and stops."""
     command = [sys.executable, "-u", "MADDPG_MATD3_main.py", "--algorithm", args.algorithm, "--env_name", args.task]
     command += ["--seed", str(args.seed), "--max_train_steps", str(args.total_timesteps)]
     print(f"peer command (in {args.work_dir}): {' '.join(command[1:])}", flush=True)
-    start, times = time.time(), {}
-    with subprocess.Popen(command, cwd=args.work_dir, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) as p:
-        for line in p.stdout:
-            match = PEER_LINE.match(line)
-            if match:
-                times[int(match.group(1))] = time.time() - start
-            print(f"peer | {line.rstrip()}", flush=True)
+    times = read_times(args.work_dir, resume_at) if resume_at else {}
+    offset, start = times.get(resume_at, 0.0), time.time()
+    with open(os.path.join(args.work_dir, "times.txt"), "w") as f:
+        f.writelines(f"{step} {t:.1f}\n" for step, t in sorted(times.items()))
+    env = {**os.environ, "PEER_CHECKPOINT": os.path.abspath(os.path.join(args.work_dir, "checkpoint.pt"))}
+    env["PEER_CHECKPOINT_EVERY"] = str(args.checkpoint_every)
+    with subprocess.Popen(
+        command, cwd=args.work_dir, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env
+    ) as p:
+        signal.signal(signal.SIGTERM, lambda signum, frame: p.send_signal(signal.SIGTERM))
+        with open(os.path.join(args.work_dir, "times.txt"), "a") as f:
+            for line in p.stdout:
+                match = PEER_LINE.match(line)
+                if match and int(match.group(1)) not in times:  # a resumed run's first line repeats the checkpoint's
+                    times[int(match.group(1))] = offset + time.time() - start
+                    f.write(f"{match.group(1)} {times[int(match.group(1))]:.1f}\n")
+                    f.flush()
+                print(f"peer | {line.rstrip()}", flush=True)
     if p.returncode != 0:
         raise SystemExit(f"peer_lizhi.py: error: the peer exited with {p.returncode} (its last lines are above)")
     return times
@@ -199,18 +257,17 @@ def main(argv=None):
     args = parser().parse_args(argv)
     args.work_dir = args.work_dir or os.path.join("peers", f"{args.algorithm}_{args.task}_{args.seed}")
     check(args)
-    times = {}
     if not args.score_only:
-        commit = prepare(args)
+        commit = peer_commit(args.peer_dir)
         note = "" if commit == TESTED_COMMIT else f" (this script was tested at {TESTED_COMMIT[:7]})"
         print(f"peer: Lizhi-sjtu/MARL-code-pytorch {PEER_FOLDER} at commit {commit}{note}", flush=True)
-        times = run_peer(args)
-    else:
-        log = glob.glob(os.path.join(args.work_dir, "times.txt"))
-        times = dict(np.loadtxt(log[0], ndmin=2).astype(float).tolist()) if log else {}
-    with open(os.path.join(args.work_dir, "times.txt"), "w") as f:
-        f.writelines(f"{step} {t:.1f}\n" for step, t in sorted(times.items()))
-    score(args, {int(k): v for k, v in times.items()})
+        resume_at = prepare(args)
+        if resume_at:
+            print(f"peer: resuming an earlier attempt of this run from its checkpoint at step {resume_at}", flush=True)
+        run_peer(args, resume_at)
+    score(args, read_times(args.work_dir))
+    if not args.score_only and os.path.exists(os.path.join(args.work_dir, "checkpoint.pt")):
+        os.remove(os.path.join(args.work_dir, "checkpoint.pt"))  # the run is whole: its saved actors are what is kept
 
 
 if __name__ == "__main__":

@@ -14,9 +14,11 @@ import pytest
 import torch
 from plot import EVAL_LINE
 
-# the real peer's Actor (networks.py) and the lines of its main file that the patch replaces, around a stand-in run:
-# random actions through make_env (its first two episodes: the steps after them only count, to keep the test short), its
-# console line and its actors saved every 5000 steps as the peer saves them
+# the real peer's Actor (networks.py) and the lines of its main file that the patch replaces, around a stand-in Runner
+# with the real one's structure (agent_n with networks and optimizers, a replay buffer of buffer_* arrays, total_steps,
+# noise_std, evaluate_rewards, numpy's and torch's generators used, evaluate_policy first) that trains once an episode,
+# evaluates and saves its actors every 5000 steps as the peer does; STAND_IN_STOP=K:SIGNAL makes it signal itself at
+# step K (a hard kill, or the SIGTERM the runner sends)
 STAND_IN_NETWORKS = textwrap.dedent(
     """
     import torch
@@ -41,35 +43,86 @@ STAND_IN_NETWORKS = textwrap.dedent(
 STAND_IN_MAIN = textwrap.dedent(
     """
     import argparse
+    import os
+    import signal
     import numpy as np
     import torch
     from make_env import make_env
     from networks import Actor
 
 
+    class Agent:
+        def __init__(self, args, agent_id):
+            self.actor = Actor(args, agent_id)
+            self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=1e-2)
+            self.actor_pointer = 0
+
+        def train(self, batch):
+            self.actor_pointer += 1
+            loss = (self.actor(batch) - torch.randn(1)).pow(2).mean()
+            self.actor_optimizer.zero_grad()
+            loss.backward()
+            self.actor_optimizer.step()
+
+
+    class ReplayBuffer:
+        def __init__(self, dims):
+            self.count, self.current_size, self.buffer_size = 0, 0, 20000
+            self.buffer_obs_n = [np.empty((20000, d)) for d in dims]
+
+        def store_transition(self, obs_n):
+            for stored, obs in zip(self.buffer_obs_n, obs_n):
+                stored[self.count] = obs
+            self.count, self.current_size = self.count + 1, self.current_size + 1
+
+
     class Runner:
         def __init__(self, args, env_name, number, seed):
-            np.random.seed(seed)
-            torch.manual_seed(seed)
-            self.env, self.args, self.env_name = make_env(env_name, discrete=False), args, env_name
+            self.args, self.env_name = args, env_name
+            self.env = make_env(env_name, discrete=False)
+            self.env_evaluate = make_env(env_name, discrete=False)
             args.obs_dim_n = [s.shape[0] for s in self.env.observation_space]
             args.action_dim_n = [s.shape[0] for s in self.env.action_space]
             args.max_action, args.hidden_dim = 1.0, 64
-            self.actors = [Actor(args, i) for i in range(self.env.n)]
+            np.random.seed(seed)
+            torch.manual_seed(seed)
+            self.agent_n = [Agent(args, i) for i in range(self.env.n)]
+            self.replay_buffer = ReplayBuffer(args.obs_dim_n)
+            self.evaluate_rewards, self.total_steps, self.noise_std = [], 0, 0.2
 
         def run(self):
-            steps = 0
-            while steps < self.args.max_train_steps:
-                self.env.reset()
-                for _ in range(25):
-                    if steps < 50:
-                        self.env.step([np.random.uniform(-1, 1, s.shape) for s in self.env.action_space])
-                    steps += 1
-                    if steps % 5000 == 0:
-                        print(f"total_steps:{steps} \\t evaluate_reward:-1.0 \\t noise_std:0.1", flush=True)
-                        for i, actor in enumerate(self.actors):
-                            name = f"{self.args.algorithm}_actor_number_1_step_{int(steps / 1000)}k_agent_{i}.pth"
-                            torch.save(actor.state_dict(), f"./model/{self.env_name}/{name}")
+            self.evaluate_policy()
+            stop = os.environ.get("STAND_IN_STOP", "0:KILL").split(":")
+            while self.total_steps < self.args.max_train_steps:
+                obs_n = self.env.reset()
+                for t in range(25):
+                    a_n = [np.random.normal(0, self.noise_std, s.shape).clip(-1, 1) for s in self.env.action_space]
+                    if t < 2:  # the env's first steps of each episode only: the test's time
+                        obs_n, r_n, done_n, _ = self.env.step(a_n)
+                    self.replay_buffer.store_transition(obs_n)
+                    self.total_steps += 1
+                    self.noise_std = max(self.noise_std - 1e-4, 0.05)
+                    if self.total_steps % 25 == 0:
+                        index = np.random.choice(self.replay_buffer.current_size, size=8, replace=False)
+                        for agent, stored in zip(self.agent_n, self.replay_buffer.buffer_obs_n):
+                            agent.train(torch.tensor(stored[index], dtype=torch.float))
+                    if self.total_steps % 5000 == 0:
+                        self.evaluate_policy()
+                    if self.total_steps == int(stop[0]):
+                        os.kill(os.getpid(), getattr(signal, "SIG" + stop[1]))
+
+        def evaluate_policy(self):
+            obs_n, reward = self.env_evaluate.reset(), 0.0
+            for _ in range(25):
+                with torch.no_grad():
+                    a_n = [a.actor(torch.tensor(o, dtype=torch.float)).numpy() for a, o in zip(self.agent_n, obs_n)]
+                obs_n, r_n, _, _ = self.env_evaluate.step([a + np.random.normal(0, 0, a.shape) for a in a_n])
+                reward += r_n[0]
+            self.evaluate_rewards.append(reward)
+            print(f"total_steps:{self.total_steps} \t evaluate_reward:{reward} \t noise_std:{self.noise_std}", flush=True)
+            for i, agent in enumerate(self.agent_n):
+                name = f"{self.args.algorithm}_actor_number_1_step_{int(self.total_steps / 1000)}k_agent_{i}.pth"
+                torch.save(agent.actor.state_dict(), f"./model/{self.env_name}/{name}")
 
 
     if __name__ == '__main__':
@@ -84,6 +137,12 @@ STAND_IN_MAIN = textwrap.dedent(
         runner.run()
     """
 )
+
+
+@pytest.fixture(autouse=True)
+def one_thread(monkeypatch):
+    """The stand-in peer's process with one torch thread, as the runner runs the peer: a thread per run."""
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
 
 
 def stand_in_peer(root):
@@ -197,3 +256,59 @@ def test_a_stand_in_peer_runs_and_is_scored_on_our_scale(tmp_path, capsys):
     # scoring again from the saved actors alone gives the same lines
     peer_lizhi.main([*argv, "--work-dir", work, "--score-only"])
     assert [m.groups() for m in EVAL_LINE.finditer(capsys.readouterr().out)] == rows
+
+
+def final_actors(work):
+    folder = os.path.join(work, "model", "simple_spread")
+    return {name: torch.load(os.path.join(folder, name)) for name in sorted(os.listdir(folder)) if "_5k_" in name}
+
+
+def test_a_run_stopped_and_resumed_is_the_run_never_stopped(tmp_path, capsys, monkeypatch):
+    """Killed hard after its checkpoint at 2500 steps (resumed from there), or stopped by SIGTERM at 3510 (it saves at
+    the next episode's start, 3525, and exits 143): the rerun resumes and ends with the same actors and the same scores
+    as a run that was never stopped; the whole run then leaves no checkpoint behind."""
+    peer = stand_in_peer(str(tmp_path / "peer"))
+    argv = ["--peer-dir", peer, "--algorithm", "MATD3", "--task", "simple_spread", "--seed", "4"]
+    argv += ["--total-timesteps", "5000", "--eval-frequency", "5000", "--eval-episodes", "2", "--final-eval-episodes", "3"]
+    argv += ["--checkpoint-every", "2500"]
+    peer_lizhi.main([*argv, "--work-dir", str(tmp_path / "whole")])
+    whole = [m.groups()[1:] for m in EVAL_LINE.finditer(capsys.readouterr().out)]
+    for stop, at in (("3500:KILL", 2500), ("3510:TERM", 3525)):
+        work = str(tmp_path / stop.replace(":", "_"))
+        monkeypatch.setenv("STAND_IN_STOP", stop)
+        with pytest.raises(SystemExit, match="the peer exited with"):
+            peer_lizhi.main([*argv, "--work-dir", work])
+        assert torch.load(os.path.join(work, "checkpoint.pt"), weights_only=False)["total_steps"] == at
+        monkeypatch.delenv("STAND_IN_STOP")
+        capsys.readouterr()
+        peer_lizhi.main([*argv, "--work-dir", work])
+        out = capsys.readouterr().out
+        assert f"resuming an earlier attempt of this run from its checkpoint at step {at}" in out
+        assert [m.groups()[1:] for m in EVAL_LINE.finditer(out)] == whole
+        a, b = final_actors(str(tmp_path / "whole")), final_actors(work)
+        assert list(a) == list(b) and len(a) == 3
+        for name in a:
+            assert all(torch.equal(a[name][k], b[name][k]) for k in a[name])
+        assert not os.path.exists(os.path.join(work, "checkpoint.pt"))
+
+
+def test_a_checkpoint_of_another_run_is_not_resumed(tmp_path, capsys, monkeypatch):
+    peer = stand_in_peer(str(tmp_path / "peer"))
+    argv = ["--peer-dir", peer, "--algorithm", "MATD3", "--task", "simple_spread", "--total-timesteps", "5000"]
+    argv += [
+        "--eval-episodes",
+        "2",
+        "--final-eval-episodes",
+        "2",
+        "--checkpoint-every",
+        "5000",
+        "--work-dir",
+        str(tmp_path / "w"),
+    ]
+    monkeypatch.setenv("STAND_IN_STOP", "3500:KILL")
+    with pytest.raises(SystemExit):
+        peer_lizhi.main([*argv, "--seed", "1"])
+    monkeypatch.delenv("STAND_IN_STOP")
+    capsys.readouterr()
+    peer_lizhi.main([*argv, "--seed", "2"])  # another seed in the same folder: starts afresh
+    assert "resuming" not in capsys.readouterr().out
