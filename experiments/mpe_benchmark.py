@@ -39,6 +39,15 @@ TASKS = {
 OURS = {
     "maddpg": ("maddpg.py", ()),
     "matd3": ("matd3.py", ()),
+    "mh_maddpg": ("mh_maddpg.py", ()),
+    "mh_matd3": ("mh_matd3.py", ()),
+    "de_maddpg": ("de_maddpg.py", ()),
+    "seac_maddpg": ("seac_maddpg.py", ()),
+}
+VARIANTS = ("mh_maddpg", "mh_matd3", "de_maddpg", "seac_maddpg")  # step 7: on spread only, run by naming them in --configs
+# MH's eta per task, by the passive-run rule (docs/benchmarks.md, step 7), fixed before any MH run there; None: not yet
+ETA = {
+    "spread": None,
 }
 # flags of our runs per task, fixed by the factor study before any judging run (docs/benchmarks.md): none yet
 RECIPE = {
@@ -67,6 +76,8 @@ FACTORS = {
     "grad_norm_10": ("--max-grad-norm", "10"),
     "grad_norm_1": ("--max-grad-norm", "1"),
 }
+# with --tuning, after the recipe: the passive runs that set MH's eta on spread (step 7; seeds 1 2)
+PASSIVE = ("mh_maddpg.py", ("--beta", "0"))
 
 
 @dataclass
@@ -74,7 +85,9 @@ class Args:
     tuning: bool = False
     """run (or list, or --plot) the factor study instead of the benchmark: FACTORS with maddpg.py on spread"""
     configs: tuple[str, ...] | None = None
-    """run only these configurations (OURS, PEERS, or with --tuning FACTORS), e.g. maddpg matd3 (default: all)"""
+    """run only these configurations (OURS, PEERS, or with --tuning FACTORS and mh_passive), e.g. maddpg matd3 (default:
+    maddpg, matd3 and the peers; --tuning: every factor); the variants (mh_maddpg mh_matd3 de_maddpg seac_maddpg) run on
+    spread when named, MH once ETA has its value"""
     tasks: tuple[str, ...] = tuple(TASKS)
     """the tasks: spread, speaker_listener (--tuning: spread only)"""
     seeds: tuple[int, ...] | None = None
@@ -107,8 +120,15 @@ class Args:
 
 def check(args):
     """Exit with one line on bad arguments, naming each."""
-    known = FACTORS if args.tuning else {**OURS, **PEERS}
+    known = [*FACTORS, "mh_passive"] if args.tuning else [*OURS, *PEERS]
     errors = [f"--configs: unknown {name} (known: {', '.join(known)})" for name in args.configs or () if name not in known]
+    for name in (n for n in args.configs or () if n.startswith("mh_") and not args.tuning):
+        uncalibrated = [task for task in args.tasks if task in ETA and ETA[task] is None]
+        if uncalibrated:
+            errors.append(
+                f"--configs {name}: MH's eta on {uncalibrated[0]} is not calibrated yet (ETA; docs/benchmarks.md: "
+                "run --tuning --configs mh_passive --seeds 1 2 first)"
+            )
     errors += [f"--tasks: unknown {task} (known: {', '.join(TASKS)})" for task in args.tasks if task not in TASKS]
     if args.tuning and tuple(args.tasks) not in (("spread",), tuple(TASKS)):
         errors.append("--tuning runs on spread only")
@@ -137,15 +157,23 @@ def make_jobs(args):
     """The runs, seed by seed (a partial benchmark has every configuration), named NAME_TASK (--tuning:
     maddpg_spread_FACTOR)."""
     if args.tuning:
-        names = args.configs or tuple(FACTORS)
-        seeds = args.seeds or (1, 2, 3)
-        return [ours(f"maddpg_spread_{f}", "maddpg.py", FACTORS[f], "spread", s, args) for s in seeds for f in names]
-    jobs, names = [], args.configs or (*OURS, *PEERS)
+        names, jobs = args.configs or tuple(FACTORS), []
+        for seed in args.seeds or (1, 2, 3):
+            for f in names:
+                if f == "mh_passive":
+                    jobs.append(
+                        ours("mh_maddpg_spread_passive", PASSIVE[0], (*PASSIVE[1], *RECIPE["spread"]), "spread", seed, args)
+                    )
+                else:
+                    jobs.append(ours(f"maddpg_spread_{f}", "maddpg.py", FACTORS[f], "spread", seed, args))
+        return jobs
+    jobs, names = [], args.configs or ("maddpg", "matd3", *PEERS)
     for seed in args.seeds or (11, 12, 13, 14, 15):
         for task in args.tasks:
-            for name in (n for n in names if n in OURS):
+            for name in (n for n in names if n in OURS and (n not in VARIANTS or task in ETA)):
                 script, flags = OURS[name]
-                jobs.append(ours(f"{name}_{task}", script, (*flags, *RECIPE[task]), task, seed, args))
+                eta = ("--eta", str(ETA[task])) if name.startswith("mh_") else ()
+                jobs.append(ours(f"{name}_{task}", script, (*flags, *RECIPE[task], *eta), task, seed, args))
     for seed in args.peer_seeds:
         for task in args.tasks:
             for name in (n for n in names if n in PEERS and task in PEERS[n][1]):

@@ -169,3 +169,24 @@ def test_plot_prints_the_tables_and_draws_the_curves(tmp_path, capsys):
     assert "| maddpg | lizhi_matd3 | 1.00 [1.00, 1.00] | better |" in text
     assert os.path.isfile(os.path.join(figures, "benchmark_spread.png"))
     assert "6 finished runs, 1.00 run-hours" in text
+
+
+def test_the_variants_run_on_spread_and_mh_only_once_eta_is_set(monkeypatch):
+    jobs = commands("--configs", "de_maddpg", "seac_maddpg")
+    assert {job.name for job in jobs} == {"de_maddpg_spread", "seac_maddpg_spread"} and len(jobs) == 10
+    with pytest.raises(SystemExit, match="eta on spread is not calibrated yet"):
+        commands("--configs", "mh_maddpg")
+    monkeypatch.setitem(benchmark.ETA, "spread", 0.0012)
+    monkeypatch.setitem(benchmark.RECIPE, "spread", ("--batch-size", "1024"))
+    for job in commands("--configs", "mh_maddpg", "mh_matd3"):
+        flags = list(job.command)
+        assert flags[flags.index("--eta") + 1] == "0.0012" and "--batch-size" in flags
+
+
+def test_the_passive_runs_take_the_recipe_and_silence_the_help(monkeypatch):
+    monkeypatch.setitem(benchmark.RECIPE, "spread", ("--updates-per-step", "2"))
+    jobs = commands("--tuning", "--configs", "mh_passive", "--seeds", "1", "2")
+    assert [(job.name, job.seed) for job in jobs] == [("mh_maddpg_spread_passive", 1), ("mh_maddpg_spread_passive", 2)]
+    assert all(job.command[1].endswith("mh_maddpg.py") and "--beta" in job.command for job in jobs)
+    assert all("--updates-per-step" in job.command for job in jobs)
+    assert not any("--updates-per-step" in job.command for job in commands("--tuning", "--configs", "default"))
