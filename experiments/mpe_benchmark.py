@@ -45,6 +45,7 @@ OURS = {
     "seac_maddpg": ("seac_maddpg.py", ()),
 }
 VARIANTS = ("mh_maddpg", "mh_matd3", "de_maddpg", "seac_maddpg")  # step 7: on spread only, run by naming them in --configs
+COMPARE = (("mh_maddpg", "maddpg"), ("mh_matd3", "matd3"), ("de_maddpg", "maddpg"), ("seac_maddpg", "maddpg"))  # step 7
 # MH's eta per task, by the passive-run rule (docs/benchmarks.md, step 7), fixed before any MH run there; None: not yet
 ETA = {
     "spread": None,
@@ -211,20 +212,28 @@ def finished(args):
     return dict(runs), dict(kept_commits), dict(kept_scripts), notes
 
 
-def finals(seeds):
-    """array (seeds,) of the runs' final returns, in seed order."""
-    return np.array([seeds[seed][1] for seed in sorted(seeds)])
+def finals(seeds, score="final"):
+    """array (seeds,) of the runs' scores, in seed order: "final" the 256-episode final return, "last5" the mean of the
+    last 5 periodic evaluations (docs/results.md's final), "auc" the mean of all of them (results.md's auc)."""
+    pick = {
+        "final": lambda run: run[1],
+        "last5": lambda run: run[0][-5:, 1].mean(),
+        "auc": lambda run: run[0][:, 1].mean(),
+    }[score]
+    return np.array([pick(seeds[seed]) for seed in sorted(seeds)])
 
 
 def final_rows(runs, reps):
-    """Markdown rows: per run name, seeds, final return mean +- std (ddof 0) and rliable's IQM [95% CI]."""
+    """Markdown rows: per run name, seeds, final return mean +- std (ddof 0) and rliable's IQM [95% CI], the mean of the
+    last 5 periodic evaluations and the mean over training."""
     from plot import interval_estimates, iqm_and_mean
 
     points, cis = interval_estimates({name: finals(seeds)[:, None] for name, seeds in runs.items()}, iqm_and_mean, reps)
     rows = []
     for name, seeds in runs.items():
         f, (iqm, _), ((low, _), (high, _)) = finals(seeds), points[name], cis[name]
-        rows.append(f"| {name} | {len(f)} | {f.mean():.2f} +- {f.std():.2f} | {iqm:.2f} [{low:.2f}, {high:.2f}] |")
+        more = f"{finals(seeds, 'last5').mean():.2f} | {finals(seeds, 'auc').mean():.2f}"
+        rows.append(f"| {name} | {len(f)} | {f.mean():.2f} +- {f.std():.2f} | {iqm:.2f} [{low:.2f}, {high:.2f}] | {more} |")
     return rows
 
 
@@ -332,10 +341,10 @@ def plot(args):
         if not task_runs:
             continue
         print(f"## {task}: final return (256 episodes after the last update)\n")
-        print("| configuration | seeds | mean +- std | IQM [95% CI] |\n|---|---|---|---|")
-        print("\n".join(final_rows(task_runs, args.reps)))
+        print("| configuration | seeds | mean +- std | IQM [95% CI] | last 5 evaluations, mean | over training, mean |")
+        print("|---|---|---|---|---|---|\n" + "\n".join(final_rows(task_runs, args.reps)))
         for policy, value in refs.get(task, {}).items():
-            print(f"| reference: {policy} | {len(args.seeds or range(5))} | {value:.2f} | |")
+            print(f"| reference: {policy} | {len(args.seeds or range(5))} | {value:.2f} | | | |")
         print("\n| ours | peer | P(ours > peer) [95% CI] | ours is |\n|---|---|---|---|")
         for name in (n for n in OURS if f"{n}_{task}" in task_runs):
             for peer in (p for p in PEERS if f"{p}_{task}" in task_runs):
@@ -343,6 +352,18 @@ def plot(args):
                 point, low, high = probability_of_improvement(a, b, args.reps)
                 said = verdict(low, high, min(len(a), len(b)))
                 print(f"| {name} | {peer} | {point:.2f} [{low:.2f}, {high:.2f}] | {said} |")
+        pairs = [(x, base) for x, base in COMPARE if f"{x}_{task}" in task_runs and f"{base}_{task}" in task_runs]
+        if pairs:
+            print("\n| X | Y | P(X > Y), final return [95% CI] | over training [95% CI] | X is (final / over training) |")
+            print("|---|---|---|---|---|")
+        for x, base in pairs:
+            cells, said = [], []
+            for score in ("final", "auc"):
+                a, b = finals(task_runs[f"{x}_{task}"], score), finals(task_runs[f"{base}_{task}"], score)
+                point, low, high = probability_of_improvement(a, b, args.reps)
+                cells.append(f"{point:.2f} [{low:.2f}, {high:.2f}]")
+                said.append(verdict(low, high, min(len(a), len(b))))
+            print(f"| {x} | {base} | {cells[0]} | {cells[1]} | {' / '.join(said)} |")
         lines = [(policy, value) for policy, value in refs.get(task, {}).items()]
         draw(task_runs, os.path.join(args.figures_dir, f"benchmark_{task}.png"), f"mpe2 {task}", lines)
         print()

@@ -136,10 +136,12 @@ def test_the_factor_rule_needs_half_a_unit_and_two_of_three_seeds():
 
 def test_plot_prints_the_tables_and_draws_the_curves(tmp_path, capsys):
     out, figures = str(tmp_path / "out"), str(tmp_path / "figures")
-    args = args_of("--out", out, "--tasks", "spread", "--configs", "maddpg", "lizhi_matd3", "--seeds", "11", "12", "13")
+    args = args_of(
+        "--out", out, "--tasks", "spread", "--configs", "maddpg", "de_maddpg", "lizhi_matd3", "--seeds", "11", "12", "13"
+    )
     rng = np.random.default_rng(0)
     for job in benchmark.make_jobs(args):
-        better = 3.0 if job.name.startswith("maddpg") else 0.0
+        better = {"maddpg": 3.0, "de_maddpg": -3.0}.get(job.name.removesuffix("_spread"), 0.0)
         fake_run(out, job, list(-20 + better + rng.normal(size=3)), -15 + better + rng.normal())
     with open(os.path.join(out, "reference.json"), "w") as f:
         json.dump({"simple_spread_v3": {"assignment": {str(s): -8.8 for s in (11, 12, 13)}}, "commit": "abc"}, f)
@@ -160,6 +162,7 @@ def test_plot_prints_the_tables_and_draws_the_curves(tmp_path, capsys):
             figures,
             "--configs",
             "maddpg",
+            "de_maddpg",
             "lizhi_matd3",
         )
     )
@@ -167,8 +170,9 @@ def test_plot_prints_the_tables_and_draws_the_curves(tmp_path, capsys):
     assert "| maddpg_spread | 3 |" in text and "| lizhi_matd3_spread | 3 |" in text
     assert "| reference: assignment | 3 | -8.80 |" in text
     assert "| maddpg | lizhi_matd3 | 1.00 [1.00, 1.00] | better |" in text
+    assert "| de_maddpg | maddpg | 0.00 [0.00, 0.00] | 0.00 [0.00, 0.00] | worse / worse |" in text
     assert os.path.isfile(os.path.join(figures, "benchmark_spread.png"))
-    assert "6 finished runs, 1.00 run-hours" in text
+    assert "9 finished runs, 1.50 run-hours" in text
 
 
 def test_the_variants_run_on_spread_and_mh_only_once_eta_is_set(monkeypatch):
