@@ -18,18 +18,19 @@ drew every episode from that generator), so a run is repeatable for a fixed seed
 
 Resuming (ours, not the peer's: a 300k-step run takes longer than a sitting here). With PEER_CHECKPOINT set (by
 experiments/peer_lizhi.py), the training env's reset, called by the peer's `Runner.run` at each episode's start, writes
-the run's whole state every PEER_CHECKPOINT_EVERY steps (and at once on SIGTERM, then exits 143): the agents' networks
-and optimizers (state dicts, MATD3's actor_pointer), the filled rows of the replay buffer, total_steps, noise_std, the
-evaluation returns, numpy's and torch's global generators and both envs' mpe2 generators. A new process with the file
-there restores it at its first reset (the one of the evaluation `run` starts with, which then evaluates the restored
-actors at the restored step, as the run did there: its line printed again, the same actors saved again) and, at the
-training env's first reset, puts back the generators and the evaluation list as they were at the checkpoint, so the
-rest of the run is the one the uninterrupted run would have made (tests/test_peer_lizhi.py checks it, bit for bit).
+the run's whole state every PEER_CHECKPOINT_EVERY steps, a multiple of the peer's evaluation frequency (5000): the
+agents' networks and optimizers (state dicts, MATD3's actor_pointer), the filled rows of the replay buffer,
+total_steps, noise_std, the evaluation returns, numpy's and torch's global generators and both envs' mpe2 generators.
+A new process with the file there restores it at its first reset (the one of the evaluation `run` starts with, which
+then evaluates the restored actors at the restored step, as the run did there: its line printed again, the same
+actors saved again under the same name) and, at the training env's first reset, puts back the generators and the
+evaluation list as they were at the checkpoint, so the rest of the run is the one the uninterrupted run would have
+made (tests/test_peer_lizhi.py checks it, bit for bit). A run stopped between checkpoints redoes the steps since the
+last one.
 """
 
 import importlib
 import os
-import signal
 import sys
 
 import numpy as np
@@ -56,7 +57,7 @@ def to_mpe2(action, agent, world):
 
 
 CHECKPOINT = os.environ.get("PEER_CHECKPOINT")
-CHECKPOINT_EVERY = int(os.environ.get("PEER_CHECKPOINT_EVERY", "25000"))
+CHECKPOINT_EVERY = int(os.environ.get("PEER_CHECKPOINT_EVERY", "10000"))
 
 
 class Resume:
@@ -65,7 +66,6 @@ class Resume:
     envs = []  # every MultiAgentEnv of this process, in the order made: the Runner's training env, then its evaluation env
     checked = False  # whether this process has looked for a checkpoint to resume (at its first reset)
     saved = None  # the checkpoint restored in this process, until the training env's first reset has put back its rest
-    stop = False  # SIGTERM came: save at the next episode's start and exit
 
     @classmethod
     def on_reset(cls, env, runner):
@@ -80,11 +80,8 @@ class Resume:
             runner.evaluate_rewards = list(cls.saved["evaluate_rewards"])
             cls.set_generators(cls.saved)
             cls.saved = None
-        elif cls.stop or (runner.total_steps % CHECKPOINT_EVERY == 0 and runner.total_steps > 0):
+        elif runner.total_steps % CHECKPOINT_EVERY == 0 and runner.total_steps > 0:
             cls.save(runner)
-        if cls.stop:
-            print(f"make_env: stopped at step {runner.total_steps}, saved to {CHECKPOINT}", flush=True)
-            sys.exit(143)
 
     @staticmethod
     def objects_of(agent):
@@ -141,10 +138,6 @@ class Resume:
         for env, saved in zip(cls.envs, state["envs"]):
             env.env.unwrapped.np_random.bit_generator.state = saved
             env.seeded = True
-
-
-if CHECKPOINT is not None:
-    signal.signal(signal.SIGTERM, lambda signum, frame: setattr(Resume, "stop", True))
 
 
 class MultiAgentEnv:

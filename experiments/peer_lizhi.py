@@ -23,10 +23,10 @@ so experiments/plot.py and the benchmark's tables read a peer's log as a run of 
 
 A 300k-step run of the peer takes about 3 hours here (its replay buffer samples each agent's minibatch with
 np.random.choice(replace=False) over the whole buffer, about 5 ms at 300k transitions, three times a step), longer than
-a sitting: the shim checkpoints the run every --checkpoint-every steps and on SIGTERM (experiments/lizhi_make_env.py
-says what it saves), and a rerun of the same command (same flags, peer commit and shim) resumes the earlier attempt's
-checkpoint, bit for bit the run it would have been; anything else starts the work folder afresh. The checkpoint is
-removed once the run is whole and scored.
+a sitting: the shim checkpoints the run every --checkpoint-every steps (experiments/lizhi_make_env.py says what it
+saves), and a rerun of the same command (same flags, peer commit and shim) resumes the earlier attempt's last
+checkpoint, bit for bit the run it would have been; anything else starts the work folder afresh. SIGTERM (the
+runner's stop) ends the peer with this script. The checkpoint is removed once the run is whole and scored.
 """
 
 import argparse
@@ -81,7 +81,7 @@ def parser():
     p.add_argument("--final-eval-episodes", type=int, default=256, help="episodes of the last actors' evaluation")
     p.add_argument("--score-only", action="store_true", help="score the actors of an earlier run in --work-dir, run nothing")
     p.add_argument(
-        "--checkpoint-every", type=int, default=25_000, help="steps between the run's checkpoints (a multiple of 25)"
+        "--checkpoint-every", type=int, default=10_000, help="steps between the run's checkpoints (a multiple of 5000)"
     )
     return p
 
@@ -95,8 +95,10 @@ def check(args):
         errors.append(f"--seed must be in [0, 2**31), got {args.seed}")
     if args.total_timesteps < 5000 or args.total_timesteps % 5000:
         errors.append(f"--total-timesteps must be a positive multiple of 5000 (it saves then), got {args.total_timesteps}")
-    if args.checkpoint_every < 25 or args.checkpoint_every % 25:
-        errors.append(f"--checkpoint-every must be a positive multiple of 25 (an episode), got {args.checkpoint_every}")
+    if args.checkpoint_every < 5000 or args.checkpoint_every % 5000:
+        errors.append(
+            f"--checkpoint-every must be a positive multiple of 5000 (it evaluates then), got {args.checkpoint_every}"
+        )
     if args.eval_frequency < 5000 or args.eval_frequency % 5000:
         errors.append(f"--eval-frequency must be a positive multiple of 5000, got {args.eval_frequency}")
     if min(args.eval_episodes, args.final_eval_episodes) < 1:
@@ -168,7 +170,7 @@ def read_times(work_dir, until=math.inf):
 def run_peer(args, resume_at):
     """Run the peer in --work-dir (resumed at step resume_at from its checkpoint, or from the start), echoing its lines;
     each evaluation line's step and the training seconds so far go to work_dir/times.txt (earlier attempts' seconds up
-    to the checkpoint, then this one's). SIGTERM goes on to the peer, which saves and stops."""
+    to the checkpoint, then this one's). SIGTERM goes on to the peer."""
     command = [sys.executable, "-u", "MADDPG_MATD3_main.py", "--algorithm", args.algorithm, "--env_name", args.task]
     command += ["--seed", str(args.seed), "--max_train_steps", str(args.total_timesteps)]
     print(f"peer command (in {args.work_dir}): {' '.join(command[1:])}", flush=True)

@@ -260,41 +260,43 @@ def test_a_stand_in_peer_runs_and_is_scored_on_our_scale(tmp_path, capsys):
 
 def final_actors(work):
     folder = os.path.join(work, "model", "simple_spread")
-    return {name: torch.load(os.path.join(folder, name)) for name in sorted(os.listdir(folder)) if "_5k_" in name}
+    return {name: torch.load(os.path.join(folder, name)) for name in sorted(os.listdir(folder))}
 
 
 def test_a_run_stopped_and_resumed_is_the_run_never_stopped(tmp_path, capsys, monkeypatch):
-    """Killed hard after its checkpoint at 2500 steps (resumed from there), or stopped by SIGTERM at 3510 (it saves at
-    the next episode's start, 3525, and exits 143): the rerun resumes and ends with the same actors and the same scores
-    as a run that was never stopped; the whole run then leaves no checkpoint behind."""
+    """Killed hard, or by SIGTERM (the runner's stop), at 7010 steps, after its checkpoint at 5000: the rerun resumes
+    from 5000 and ends with the same actors, the same scores and the same actors saved at every step as a run that was
+    never stopped; the whole run then leaves no checkpoint behind."""
     peer = stand_in_peer(str(tmp_path / "peer"))
     argv = ["--peer-dir", peer, "--algorithm", "MATD3", "--task", "simple_spread", "--seed", "4"]
-    argv += ["--total-timesteps", "5000", "--eval-frequency", "5000", "--eval-episodes", "2", "--final-eval-episodes", "3"]
-    argv += ["--checkpoint-every", "2500"]
+    argv += ["--total-timesteps", "10000", "--eval-frequency", "5000", "--eval-episodes", "2", "--final-eval-episodes", "3"]
+    argv += ["--checkpoint-every", "5000"]
     peer_lizhi.main([*argv, "--work-dir", str(tmp_path / "whole")])
     whole = [m.groups()[1:] for m in EVAL_LINE.finditer(capsys.readouterr().out)]
-    for stop, at in (("3500:KILL", 2500), ("3510:TERM", 3525)):
+    for stop in ("7010:KILL", "7010:TERM"):
         work = str(tmp_path / stop.replace(":", "_"))
         monkeypatch.setenv("STAND_IN_STOP", stop)
         with pytest.raises(SystemExit, match="the peer exited with"):
             peer_lizhi.main([*argv, "--work-dir", work])
-        assert torch.load(os.path.join(work, "checkpoint.pt"), weights_only=False)["total_steps"] == at
+        assert torch.load(os.path.join(work, "checkpoint.pt"), weights_only=False)["total_steps"] == 5000
         monkeypatch.delenv("STAND_IN_STOP")
         capsys.readouterr()
         peer_lizhi.main([*argv, "--work-dir", work])
         out = capsys.readouterr().out
-        assert f"resuming an earlier attempt of this run from its checkpoint at step {at}" in out
+        assert "resuming an earlier attempt of this run from its checkpoint at step 5000" in out
         assert [m.groups()[1:] for m in EVAL_LINE.finditer(out)] == whole
         a, b = final_actors(str(tmp_path / "whole")), final_actors(work)
-        assert list(a) == list(b) and len(a) == 3
+        assert list(a) == list(b) and len(a) == 3 * 3  # 0, 5 and 10k steps
         for name in a:
             assert all(torch.equal(a[name][k], b[name][k]) for k in a[name])
         assert not os.path.exists(os.path.join(work, "checkpoint.pt"))
 
 
 def test_a_checkpoint_of_another_run_is_not_resumed(tmp_path, capsys, monkeypatch):
+    """A work folder whose checkpoint is of seed 1 starts afresh for seed 2 (and would for other flags, another peer
+    commit or another shim)."""
     peer = stand_in_peer(str(tmp_path / "peer"))
-    argv = ["--peer-dir", peer, "--algorithm", "MATD3", "--task", "simple_spread", "--total-timesteps", "5000"]
+    argv = ["--peer-dir", peer, "--algorithm", "MATD3", "--task", "simple_spread", "--total-timesteps", "10000"]
     argv += [
         "--eval-episodes",
         "2",
@@ -305,9 +307,10 @@ def test_a_checkpoint_of_another_run_is_not_resumed(tmp_path, capsys, monkeypatc
         "--work-dir",
         str(tmp_path / "w"),
     ]
-    monkeypatch.setenv("STAND_IN_STOP", "3500:KILL")
+    monkeypatch.setenv("STAND_IN_STOP", "7010:KILL")
     with pytest.raises(SystemExit):
         peer_lizhi.main([*argv, "--seed", "1"])
+    assert os.path.exists(tmp_path / "w" / "checkpoint.pt")
     monkeypatch.delenv("STAND_IN_STOP")
     capsys.readouterr()
     peer_lizhi.main([*argv, "--seed", "2"])  # another seed in the same folder: starts afresh
