@@ -50,10 +50,11 @@ COMPARE = (("mh_maddpg", "maddpg"), ("mh_matd3", "matd3"), ("de_maddpg", "maddpg
 ETA = {
     "spread": None,
 }
-# flags of our runs per task, fixed by the factor study before any judging run (docs/benchmarks.md): none yet
+# flags of our runs per task, fixed by the factor study before any judging run (docs/benchmarks.md); None: not fixed
+# yet, and our judging runs there wait (--dry-run lists them with the defaults)
 RECIPE = {
-    "spread": (),
-    "speaker_listener": (),
+    "spread": None,
+    "speaker_listener": None,
 }
 # NAME: (the peer's --algorithm, the tasks it runs)
 PEERS = {
@@ -123,6 +124,15 @@ def check(args):
     """Exit with one line on bad arguments, naming each."""
     known = [*FACTORS, "mh_passive"] if args.tuning else [*OURS, *PEERS]
     errors = [f"--configs: unknown {name} (known: {', '.join(known)})" for name in args.configs or () if name not in known]
+    names = args.configs or ("maddpg", "matd3")
+    waiting = [t for t in args.tasks if RECIPE.get(t) is None and any(n in OURS for n in names)]
+    if waiting and not (args.dry_run or args.plot or args.tuning):
+        errors.append(
+            f"our runs on {waiting[0]} wait for its recipe (RECIPE is not fixed yet: docs/benchmarks.md, the factor "
+            "study); --configs lizhi_maddpg lizhi_matd3 runs the peer's"
+        )
+    if args.tuning and "mh_passive" in (args.configs or ()) and RECIPE["spread"] is None and not (args.dry_run or args.plot):
+        errors.append("--configs mh_passive waits for spread's recipe (RECIPE is not fixed yet)")
     for name in (n for n in args.configs or () if n.startswith("mh_") and not args.tuning):
         uncalibrated = [task for task in args.tasks if task in ETA and ETA[task] is None]
         if uncalibrated:
@@ -163,7 +173,14 @@ def make_jobs(args):
             for f in names:
                 if f == "mh_passive":
                     jobs.append(
-                        ours("mh_maddpg_spread_passive", PASSIVE[0], (*PASSIVE[1], *RECIPE["spread"]), "spread", seed, args)
+                        ours(
+                            "mh_maddpg_spread_passive",
+                            PASSIVE[0],
+                            (*PASSIVE[1], *(RECIPE["spread"] or ())),
+                            "spread",
+                            seed,
+                            args,
+                        )
                     )
                 else:
                     jobs.append(ours(f"maddpg_spread_{f}", "maddpg.py", FACTORS[f], "spread", seed, args))
@@ -174,7 +191,7 @@ def make_jobs(args):
             for name in (n for n in names if n in OURS and (n not in VARIANTS or task in ETA)):
                 script, flags = OURS[name]
                 eta = ("--eta", str(ETA[task])) if name.startswith("mh_") else ()
-                jobs.append(ours(f"{name}_{task}", script, (*flags, *RECIPE[task], *eta), task, seed, args))
+                jobs.append(ours(f"{name}_{task}", script, (*flags, *(RECIPE[task] or ()), *eta), task, seed, args))
     for seed in args.peer_seeds:
         for task in args.tasks:
             for name in (n for n in names if n in PEERS and task in PEERS[n][1]):

@@ -16,7 +16,8 @@ def args_of(*argv):
 
 
 def commands(*argv):
-    args = args_of(*argv)
+    """The jobs `mpe_benchmark.py ARGV --dry-run` lists."""
+    args = args_of(*argv, "--dry-run")
     benchmark.check(args)
     return benchmark.make_jobs(args)
 
@@ -194,3 +195,16 @@ def test_the_passive_runs_take_the_recipe_and_silence_the_help(monkeypatch):
     assert all(job.command[1].endswith("mh_maddpg.py") and "--beta" in job.command for job in jobs)
     assert all("--updates-per-step" in job.command for job in jobs)
     assert not any("--updates-per-step" in job.command for job in commands("--tuning", "--configs", "default"))
+
+
+def test_our_judging_runs_wait_for_the_recipe(monkeypatch):
+    """Before the factor study fixes a task's recipe, running ours there is refused in one line (the peer's may run);
+    --dry-run lists them with the defaults."""
+    monkeypatch.setitem(benchmark.RECIPE, "spread", None)
+    with pytest.raises(SystemExit, match="our runs on spread wait for its recipe"):
+        benchmark.check(args_of("--configs", "maddpg", "--tasks", "spread"))
+    benchmark.check(args_of("--configs", "lizhi_matd3", "--tasks", "spread"))
+    with pytest.raises(SystemExit, match="mh_passive waits for spread's recipe"):
+        benchmark.check(args_of("--tuning", "--configs", "mh_passive"))
+    monkeypatch.setitem(benchmark.RECIPE, "spread", ())
+    benchmark.check(args_of("--configs", "maddpg", "--tasks", "spread"))
