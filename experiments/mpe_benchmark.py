@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import tyro
-from runner import ROOT, Job, job_path, make_logs, read_record, run_all, unfinished
+from runner import NO_RECORD, ROOT, Job, job_path, make_logs, read_record, run_all, unfinished
 
 CONTINUOUS = '{"continuous_actions": true}'
 # NAME: mpe2 module
@@ -213,9 +213,12 @@ def finished(args):
     from plot import load
 
     curves, commits, scripts = load([args.out])
-    runs, kept_commits, kept_scripts, notes = defaultdict(dict), defaultdict(dict), defaultdict(dict), []
+    runs, kept_commits, kept_scripts, notes, not_run = defaultdict(dict), defaultdict(dict), defaultdict(dict), [], 0
     for job in make_jobs(args):
         why = unfinished(args.out, job)
+        if why == NO_RECORD and not os.path.exists(job_path(args.out, job, "log")):
+            not_run += 1  # neither record nor log: not started
+            continue
         if why is None:
             with open(job_path(args.out, job, "log"), errors="replace") as f:
                 final = FINAL_LINE.findall(f.read())
@@ -226,6 +229,8 @@ def finished(args):
         runs[job.name][job.seed] = (curves[job.name][job.seed], float(final[-1]))
         kept_commits[job.name][job.seed] = commits[job.name][job.seed]
         kept_scripts[job.name][job.seed] = scripts[job.name][job.seed]
+    if not_run:
+        notes.append(f"{not_run} not run yet")
     return dict(runs), dict(kept_commits), dict(kept_scripts), notes
 
 
