@@ -4,13 +4,17 @@
     python experiments/mpe_benchmark.py                    # run them, --workers at a time; rerun to resume
     python experiments/mpe_benchmark.py --tuning           # the factor study on spread, tuning seeds 1-3 (its own --out)
     python experiments/mpe_benchmark.py --plot             # the tables and curves of docs/benchmarks.md
+    python experiments/mpe_benchmark.py --configs lizhi_maddpg lizhi_matd3      # the peer's runs only
+    python experiments/mpe_benchmark.py --tuning --configs mh_passive --seeds 1 2   # step 7: the runs that set MH's eta
+    python experiments/mpe_benchmark.py --configs mh_maddpg mh_matd3 de_maddpg seac_maddpg   # step 7: the variants
 
 The tasks are mpe2's simple_spread_v3 (3 agents) and simple_speaker_listener_v4 (a speaker that sees the goal's
 colour, a listener that moves), continuous actions, 25 steps an episode, 300,000 environment steps a run. Our runs:
 `python SCRIPT --seed S --no-cuda --exp-name NAME --env-id ENV --env-kwargs '{"continuous_actions": true}'
 --final-eval-episodes 256 [RECIPE's flags]`, judged on seeds 11-15, which no tuning run uses. The peer's runs:
 experiments/peer_lizhi.py (Lizhi-sjtu/MARL-code-pytorch as its users run it, scored on our scale), seeds 11-13.
---tuning runs FACTORS one at a time on spread with maddpg.py, seeds 1-3, into results/benchmark_tuning. Every run goes
+--tuning runs FACTORS one at a time on spread with maddpg.py, seeds 1-3, into results/benchmark_tuning. Our judging
+runs of a task wait until its RECIPE is fixed; MH's wait for ETA, set by the passive runs. Every run goes
 through experiments/runner.py (as paper.py's): OMP_NUM_THREADS=1, its log OUT/logs/NAME__S.log (command, git commit,
 the evaluation lines), its record OUT/logs/NAME__S.json; a finished run is skipped on a rerun. "Final return" is a
 run's last line, the evaluation after its last update on 256 episodes (seeded S + 100000, the same episodes for every
