@@ -75,7 +75,9 @@ def parser():
     p.add_argument("--task", choices=tuple(MPE_ENV), required=True)
     p.add_argument("--seed", type=int, required=True, help="the peer's seed; our evaluation episodes are seed + 100000")
     p.add_argument("--total-timesteps", type=int, default=300_000, help="the peer's --max_train_steps (default 300000)")
-    p.add_argument("--work-dir", default=None, help="where the peer runs (default: peers/ALGORITHM_TASK_SEED here)")
+    p.add_argument(
+        "--work-dir", default=None, help="where the peer runs (default: peers/ALGORITHM_TASK_SEED in the current folder)"
+    )
     p.add_argument("--eval-frequency", type=int, default=10_000, help="steps between the actors scored (a multiple of 5000)")
     p.add_argument("--eval-episodes", type=int, default=32, help="episodes of each scored evaluation")
     p.add_argument("--final-eval-episodes", type=int, default=256, help="episodes of the last actors' evaluation")
@@ -137,6 +139,14 @@ def prepare(args):
             return state["total_steps"]
     except (OSError, ValueError, RuntimeError, EOFError, KeyError, pickle.UnpicklingError):
         pass  # no earlier attempt of this run, or one without a whole checkpoint: start afresh
+    if (
+        os.path.isdir(args.work_dir)
+        and os.listdir(args.work_dir)
+        and not os.path.exists(os.path.join(args.work_dir, "attempt.json"))
+    ):  # never wipe a folder this script did not make (the peer's clone, the current folder)
+        raise SystemExit(
+            f"peer_lizhi.py: error: --work-dir {args.work_dir} is not empty and holds no peer run: not removing it"
+        )
     shutil.rmtree(args.work_dir, ignore_errors=True)
     os.makedirs(os.path.join(args.work_dir, "model", args.task))
     os.makedirs(os.path.join(args.work_dir, "data_train"))
@@ -180,9 +190,9 @@ def run_peer(args, resume_at):
         f.writelines(f"{step} {t:.1f}\n" for step, t in sorted(times.items()))
     env = {**os.environ, "PEER_CHECKPOINT": os.path.abspath(os.path.join(args.work_dir, "checkpoint.pt"))}
     env["PEER_CHECKPOINT_EVERY"] = str(args.checkpoint_every)
-    with subprocess.Popen(
-        command, cwd=args.work_dir, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env
-    ) as p:
+    pipe = {"stdout": subprocess.PIPE, "stderr": subprocess.STDOUT, "text": True}
+    # close_fds=False: the peer inherits the runner's lock on the job, so the lock outlives this script if it is killed
+    with subprocess.Popen(command, cwd=args.work_dir, env=env, close_fds=False, **pipe) as p:
         signal.signal(signal.SIGTERM, lambda signum, frame: p.send_signal(signal.SIGTERM))
         with open(os.path.join(args.work_dir, "times.txt"), "a") as f:
             for line in p.stdout:
@@ -192,6 +202,7 @@ def run_peer(args, resume_at):
                     f.write(f"{match.group(1)} {times[int(match.group(1))]:.1f}\n")
                     f.flush()
                 print(f"peer | {line.rstrip()}", flush=True)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     if p.returncode != 0:
         raise SystemExit(f"peer_lizhi.py: error: the peer exited with {p.returncode} (its last lines are above)")
     return times
@@ -258,6 +269,7 @@ def score(args, times):
 def main(argv=None):
     args = parser().parse_args(argv)
     args.work_dir = args.work_dir or os.path.join("peers", f"{args.algorithm}_{args.task}_{args.seed}")
+    args.peer_dir = os.path.abspath(args.peer_dir)
     check(args)
     if not args.score_only:
         commit = peer_commit(args.peer_dir)

@@ -315,3 +315,14 @@ def test_a_checkpoint_of_another_run_is_not_resumed(tmp_path, capsys, monkeypatc
     capsys.readouterr()
     peer_lizhi.main([*argv, "--seed", "2"])  # another seed in the same folder: starts afresh
     assert "resuming" not in capsys.readouterr().out
+
+
+def test_a_folder_it_did_not_make_is_never_wiped(tmp_path):
+    peer = stand_in_peer(str(tmp_path / "peer"))
+    keep = tmp_path / "mine"
+    keep.mkdir()
+    (keep / "notes.txt").write_text("mine")
+    argv = ["--peer-dir", peer, "--algorithm", "MATD3", "--task", "simple_spread", "--seed", "1", "--work-dir", str(keep)]
+    with pytest.raises(SystemExit, match="is not empty and holds no peer run"):
+        peer_lizhi.main(argv)
+    assert (keep / "notes.txt").read_text() == "mine"
