@@ -93,15 +93,22 @@ def logs_without_evaluations(folders, runs, names=None):
 
 RUN_CODE = (":(glob)*.py", "requirements.txt")  # what a run may execute: the top-level scripts, the env, the pins
 SHARED_CODE = ("flocking_env.py", "requirements.txt")  # what every script executes besides itself
+# a run's script that is not a top-level one: the files it executes (the peer's driver, its shim, and the evaluation it
+# scores the peer's actors with)
+CODE_OF = {"peer_lizhi.py": ("experiments/peer_lizhi.py", "experiments/lizhi_make_env.py", "maddpg.py")}
 
 
 def same_code(commits, scripts=None, root=None):
     """True when git knows every commit and they hold the same run code: the scripts named, flocking_env.py and
     requirements.txt (each script imports only flocking_env.py from the project; no script named: only these two),
-    or, when the scripts are not known (None, or None among them), every top-level script. Commits may differ in docs,
+    or, when the scripts are not known (None, or None among them), every top-level script; a script of CODE_OF counts as
+    the files it executes. Commits may differ in docs,
     results, tests, experiments/, benchmark/ and the scripts not named."""
     root = root or os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    paths = RUN_CODE if scripts is None or None in scripts else (*sorted(scripts), *SHARED_CODE)
+    if scripts is None or None in scripts:
+        paths = RUN_CODE
+    else:
+        paths = (*sorted({path for script in scripts for path in CODE_OF.get(script, (script,))}), *SHARED_CODE)
     first, *others = commits
     for commit in others:
         try:

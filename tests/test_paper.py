@@ -348,6 +348,12 @@ def test_commits_that_differ_only_outside_the_run_code_are_the_same_code(tmp_pat
     assert not same_code(commits[:6], {"maddpg.py", "mh_maddpg.py"}, root=tmp_path)
     assert not same_code(commits[:6], {"maddpg.py", None}, root=tmp_path)  # a run whose script is unknown
     assert not same_code(commits, {"maddpg.py"}, root=tmp_path)  # flocking_env.py changed
+    (tmp_path / "experiments" / "peer_lizhi.py").write_text("p\n")
+    git("add", "-A")
+    git("commit", "-qm", "peer")
+    peer = [commits[-1], git("rev-parse", "HEAD")]
+    assert same_code(peer, {"maddpg.py"}, root=tmp_path)
+    assert not same_code(peer, {"peer_lizhi.py"}, root=tmp_path)  # the peer's runs execute experiments/peer_lizhi.py
     assert not same_code([commits[0], "unrecorded"], root=tmp_path)
     assert same_code(commits[:6], set(), root=tmp_path) and not same_code(commits, set(), root=tmp_path)  # env only
     # runs compare when each script is the same at the commits of the runs that ran it, and the env at all of them
