@@ -331,14 +331,24 @@ def factor_table(runs):
     return lines
 
 
+PEER_TIME = re.compile(r"^peer_training_s=(\d+)", re.MULTILINE)
+
+
+def minutes(args, name, seed):
+    """A finished run's minutes: its record's wall time, or for a peer run the training time over all its attempts
+    that peer_lizhi.py prints (the record holds only the last attempt's)."""
+    job = Job(name, seed, ())
+    with open(job_path(args.out, job, "log"), errors="replace") as f:
+        peer = PEER_TIME.search(f.read())
+    return int(peer.group(1)) / 60 if peer else read_record(job_path(args.out, job, "json"))["wall_time_s"] / 60
+
+
 def cost(runs, args):
-    """Markdown lines: minutes per run and run-hours per configuration, from the records."""
+    """Markdown lines: minutes per run and run-hours per configuration, from the records (a peer's from its log)."""
     lines = ["| configuration | runs | minutes per run, mean (min-max) | run-hours |", "|---|---|---|---|"]
     total = 0.0
     for job_name in runs:
-        walls = [
-            read_record(job_path(args.out, Job(job_name, seed, ()), "json"))["wall_time_s"] / 60 for seed in runs[job_name]
-        ]
+        walls = [minutes(args, job_name, seed) for seed in runs[job_name]]
         total += sum(walls) / 60
         lines.append(
             f"| {job_name} | {len(walls)} | {np.mean(walls):.1f} ({min(walls):.1f}-{max(walls):.1f}) | {sum(walls) / 60:.2f} |"

@@ -264,6 +264,8 @@ def score(args, times):
         f"final_eval: global_step={step}, episodes={args.final_eval_episodes}, eval_return={eval_return:.2f}, "
         "eval_success_rate=nan"
     )
+    if times.get(step):  # a resumed run's record holds only its last attempt's wall time; this is the whole run's
+        print(f"peer_training_s={times[step]:.0f} (to step {step}, over every attempt; work lost to a stop not counted)")
 
 
 def main(argv=None):

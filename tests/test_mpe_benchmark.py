@@ -174,6 +174,31 @@ def test_plot_prints_the_tables_and_draws_the_curves(tmp_path, capsys):
     assert "| de_maddpg | maddpg | 0.00 [0.00, 0.00] | 0.00 [0.00, 0.00] | worse / worse |" in text
     assert os.path.isfile(os.path.join(figures, "benchmark_spread.png"))
     assert "9 finished runs, 1.50 run-hours" in text
+    peer_log = os.path.join(out, "logs", "lizhi_matd3_spread__11.log")
+    with open(peer_log, "a") as f:
+        f.write("peer_training_s=10800 (to step 30000, over every attempt; work lost to a stop not counted)\n")
+    benchmark.plot(
+        args_of(
+            "--plot",
+            "--out",
+            out,
+            "--tasks",
+            "spread",
+            "--seeds",
+            "11",
+            "12",
+            "13",
+            "--reps",
+            "100",
+            "--figures-dir",
+            figures,
+            "--configs",
+            "maddpg",
+            "de_maddpg",
+            "lizhi_matd3",
+        )
+    )
+    assert "| lizhi_matd3_spread | 3 | 66.7 (10.0-180.0) | 3.33 |" in capsys.readouterr().out  # one resumed run: 3 h
 
 
 def test_the_variants_run_on_spread_and_mh_only_once_eta_is_set(monkeypatch):

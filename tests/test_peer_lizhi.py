@@ -290,6 +290,7 @@ def test_a_run_stopped_and_resumed_is_the_run_never_stopped(tmp_path, capsys, mo
         for name in a:
             assert all(torch.equal(a[name][k], b[name][k]) for k in a[name])
         assert not os.path.exists(os.path.join(work, "checkpoint.pt"))
+        assert re.search(r"^peer_training_s=\d+ ", out, re.MULTILINE)  # the whole run's time, for the cost table
 
 
 def test_a_checkpoint_of_another_run_is_not_resumed(tmp_path, capsys, monkeypatch):
