@@ -316,6 +316,8 @@ def factor_table(runs):
     ]
     chosen = {}
     for name, seeds in runs.items():
+        if not name.startswith("maddpg_spread_"):  # the passive runs are no factor level
+            continue
         level = name.removeprefix("maddpg_spread_")
         f = finals(seeds)
         effect, above = f.mean() - base, int((f > base).sum())

@@ -116,8 +116,10 @@ def hand_made(scores):
 def test_the_factor_rule_needs_half_a_unit_and_two_of_three_seeds():
     """Defaults' mean -17. A level helps when its mean is >= -16.5 and 2 of its 3 seeds end above -17; per factor the
     helping level of largest effect is chosen."""
+    passive = {"mh_maddpg_spread_passive": {1: (np.array([[10000.0, 0.0, np.nan]]), 0.0)}}  # no level: left out
     lines = benchmark.factor_table(
-        hand_made(
+        passive
+        | hand_made(
             {
                 "default": [-17.0, -16.0, -18.0],
                 "lr_5e-4": [-16.4, -16.5, -16.6],  # +0.5, every seed above: helps
@@ -133,6 +135,7 @@ def test_the_factor_rule_needs_half_a_unit_and_two_of_three_seeds():
     assert row["tau_0.05"].endswith("| no |") and row["batch_1024"].endswith("| no |")
     assert row["noise_0.3"].endswith("| not yet (3 seeds) |")
     assert lines[-1].endswith("chosen (the helping level of largest effect per factor): lr_3e-3")
+    assert not any("passive" in line for line in lines)
 
 
 def test_plot_prints_the_tables_and_draws_the_curves(tmp_path, capsys):
