@@ -30,6 +30,7 @@ runner's stop) ends the peer with this script. The checkpoint is removed once th
 """
 
 import argparse
+import functools
 import importlib
 import importlib.util
 import json
@@ -208,8 +209,9 @@ def run_peer(args, resume_at):
     return times
 
 
+@functools.cache
 def load_module(folder, name):
-    """The module folder/name.py, imported under a name of its own (another work dir's is another module)."""
+    """The module folder/name.py, imported once, under a name of its own (another work dir's is another module)."""
     spec = importlib.util.spec_from_file_location(f"peer_{abs(hash(folder))}_{name}", os.path.join(folder, f"{name}.py"))
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
