@@ -5,6 +5,7 @@
     python experiments/mpe_benchmark.py --tuning           # the factor study on spread, tuning seeds 1-3 (its own --out)
     python experiments/mpe_benchmark.py --plot             # the tables and curves of docs/benchmarks.md
     python experiments/mpe_benchmark.py --configs lizhi_maddpg lizhi_matd3      # the peer's runs only
+    python experiments/mpe_benchmark.py --tuning --configs combination     # the chosen levels together (COMBINATION)
     python experiments/mpe_benchmark.py --tuning --configs mh_passive --seeds 1 2   # step 7: the runs that set MH's eta
     python experiments/mpe_benchmark.py --configs mh_maddpg mh_matd3 de_maddpg seac_maddpg   # step 7: the variants
 
@@ -82,6 +83,10 @@ FACTORS = {
     "grad_norm_10": ("--max-grad-norm", "10"),
     "grad_norm_1": ("--max-grad-norm", "1"),
 }
+# the combination of the levels the factor table chooses (its "chosen" line), written here by hand once every level has
+# its 3 seeds and before the combination runs (--tuning --configs combination: maddpg.py and matd3.py, seeds 1-3);
+# None: not fixed yet
+COMBINATION = None
 # with --tuning, after the recipe: the passive runs that set MH's eta on spread (step 7; seeds 1 2)
 PASSIVE = ("mh_maddpg.py", ("--beta", "0"))
 
@@ -91,9 +96,9 @@ class Args:
     tuning: bool = False
     """run (or list, or --plot) the factor study instead of the benchmark: FACTORS with maddpg.py on spread"""
     configs: tuple[str, ...] | None = None
-    """run only these configurations (OURS, PEERS, or with --tuning FACTORS and mh_passive), e.g. maddpg matd3 (default:
-    maddpg, matd3 and the peers; --tuning: every factor); the variants (mh_maddpg mh_matd3 de_maddpg seac_maddpg) run on
-    spread when named, MH once ETA has its value"""
+    """run only these configurations (OURS, PEERS, or with --tuning FACTORS, combination and mh_passive), e.g. maddpg
+    matd3 (default: maddpg, matd3 and the peers; --tuning: every factor); the variants (mh_maddpg mh_matd3 de_maddpg
+    seac_maddpg) run on spread when named, MH once ETA has its value; combination once COMBINATION is written"""
     tasks: tuple[str, ...] = tuple(TASKS)
     """the tasks: spread, speaker_listener (--tuning: spread only)"""
     seeds: tuple[int, ...] | None = None
@@ -126,7 +131,7 @@ class Args:
 
 def check(args):
     """Exit with one line on bad arguments, naming each."""
-    known = [*FACTORS, "mh_passive"] if args.tuning else [*OURS, *PEERS]
+    known = [*FACTORS, "combination", "mh_passive"] if args.tuning else [*OURS, *PEERS]
     errors = [f"--configs: unknown {name} (known: {', '.join(known)})" for name in args.configs or () if name not in known]
     names = args.configs or ("maddpg", "matd3")
     waiting = [t for t in args.tasks if RECIPE.get(t) is None and any(n in OURS for n in names)]
@@ -134,6 +139,12 @@ def check(args):
         errors.append(
             f"our runs on {waiting[0]} wait for its recipe (RECIPE is not fixed yet: docs/benchmarks.md, the factor "
             "study); --configs lizhi_maddpg lizhi_matd3 runs the peer's"
+        )
+    if args.tuning and "combination" in (args.configs or ()) and not COMBINATION and not (args.dry_run or args.plot):
+        errors.append(
+            "--configs combination waits for the factor table's chosen levels (COMBINATION is not fixed yet)"
+            if COMBINATION is None
+            else "--configs combination: COMBINATION is empty (no level helps: the recipe is the defaults)"
         )
     if args.tuning and "mh_passive" in (args.configs or ()) and RECIPE["spread"] is None and not (args.dry_run or args.plot):
         errors.append("--configs mh_passive waits for spread's recipe (RECIPE is not fixed yet)")
@@ -168,6 +179,17 @@ def ours(name, script, flags, task, seed, args):
     return Job(name, seed, tuple(command), (("OMP_NUM_THREADS", "1"),))
 
 
+def combined(levels):
+    """The flags of FACTORS' levels together; each level must be a level of FACTORS but the defaults, one per factor."""
+    unknown = [level for level in levels if level not in FACTORS or level == "default"]
+    factors = [level.rsplit("_", 1)[0] for level in levels]
+    if unknown or len(set(factors)) < len(factors):
+        raise SystemExit(
+            f"mpe_benchmark.py: error: COMBINATION must name levels of FACTORS, one per factor, got {', '.join(levels)}"
+        )
+    return tuple(flag for level in levels for flag in FACTORS[level])
+
+
 def make_jobs(args):
     """The runs, seed by seed (a partial benchmark has every configuration), named NAME_TASK (--tuning:
     maddpg_spread_FACTOR)."""
@@ -175,7 +197,12 @@ def make_jobs(args):
         names, jobs = args.configs or tuple(FACTORS), []
         for seed in args.seeds or (1, 2, 3):
             for f in names:
-                if f == "mh_passive":
+                if f == "combination":
+                    flags = combined(COMBINATION or ())
+                    single = COMBINATION is not None and len(COMBINATION) == 1  # maddpg.py's runs are the level's
+                    jobs += [] if single else [ours("maddpg_spread_combination", "maddpg.py", flags, "spread", seed, args)]
+                    jobs.append(ours("matd3_spread_combination", "matd3.py", flags, "spread", seed, args))
+                elif f == "mh_passive":
                     jobs.append(
                         ours(
                             "mh_maddpg_spread_passive",
@@ -316,7 +343,7 @@ def factor_table(runs):
     ]
     chosen = {}
     for name, seeds in runs.items():
-        if not name.startswith("maddpg_spread_"):  # the passive runs are no factor level
+        if not name.startswith("maddpg_spread_") or name == "maddpg_spread_combination":  # no factor level
             continue
         level = name.removeprefix("maddpg_spread_")
         f = finals(seeds)
@@ -331,6 +358,25 @@ def factor_table(runs):
     picked = ", ".join(level for level, _ in chosen.values()) or "none"
     lines.append(f"\nchosen (the helping level of largest effect per factor): {picked}")
     return lines
+
+
+def recipe_rule(runs, levels):
+    """Markdown lines: the recipe by the study's rule (docs/benchmarks.md): the combination of the chosen levels, unless
+    maddpg.py's mean final return with it lies below the best chosen level's alone; then that level."""
+    if not levels:
+        return ["recipe: the defaults (no level helps)"]
+    unjudged = [level for level in levels if len(runs.get(f"maddpg_spread_{level}", {})) < 3]
+    if unjudged:
+        return [f"recipe: not yet ({', '.join(unjudged)} without its 3 seeds)"]
+    single = {level: finals(runs[f"maddpg_spread_{level}"]).mean() for level in levels}
+    best = max(single, key=single.get)
+    name = "maddpg_spread_" + (levels[0] if len(levels) == 1 else "combination")  # one level: its runs are the combination's
+    if len(runs.get(name, {})) < 3:
+        return [f"recipe: not yet (the combination {', '.join(levels)} needs maddpg.py's 3 seeds)"]
+    together = finals(runs[name]).mean()
+    lines = [f"combination {', '.join(levels)}: maddpg.py mean final return {together:.2f}; best level alone {best} {single[best]:.2f}"]
+    picked = levels if together >= single[best] else (best,)
+    return lines + [f"recipe: {' '.join(shlex.join(FACTORS[level]) for level in picked)} ({', '.join(picked)})"]
 
 
 PEER_TIME = re.compile(r"^peer_training_s=(\d+)", re.MULTILINE)
@@ -363,6 +409,9 @@ def plot(args):
     """Print the tables of the finished runs and draw the figures."""
     from plot import check_commits, probability_of_improvement, verdict
 
+    if args.tuning and args.configs is None:  # every finished run of the study, the combination's and passive ones too
+        args.configs = (*FACTORS, *(() if COMBINATION is None else ("combination",)))
+        args.configs += () if RECIPE["spread"] is None else ("mh_passive",)
     runs, commits, scripts, notes = finished(args)
     if notes:
         print(f"left out: {', '.join(notes)}\n")
@@ -372,6 +421,8 @@ def plot(args):
     if args.tuning:
         print("## The factor study: maddpg.py on spread, seeds 1-3, final return (256 episodes)\n")
         print("\n".join(factor_table(runs)))
+        if COMBINATION is not None:
+            print("\n" + "\n".join(recipe_rule(runs, COMBINATION)))
         draw(runs, os.path.join(args.figures_dir, "benchmark_tuning.png"), "maddpg.py on spread: one factor at a time")
     refs = references(args)
     for task in [] if args.tuning else args.tasks:

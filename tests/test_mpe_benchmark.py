@@ -236,3 +236,50 @@ def test_our_judging_runs_wait_for_the_recipe(monkeypatch):
         benchmark.check(args_of("--tuning", "--configs", "mh_passive"))
     monkeypatch.setitem(benchmark.RECIPE, "spread", ())
     benchmark.check(args_of("--configs", "maddpg", "--tasks", "spread"))
+
+
+def test_the_combination_waits_for_its_levels_and_joins_their_flags(monkeypatch):
+    """--configs combination is refused until COMBINATION is written; then maddpg.py and matd3.py run its levels' flags
+    together on seeds 1-3 (one level: maddpg.py's runs are that level's, so only matd3.py runs); a COMBINATION naming
+    two levels of one factor, or no level, is refused in one line."""
+    import paper
+
+    monkeypatch.setattr(benchmark, "COMBINATION", None)
+    with pytest.raises(SystemExit, match="combination waits for the factor table's chosen levels"):
+        benchmark.check(args_of("--tuning", "--configs", "combination"))
+    monkeypatch.setattr(benchmark, "COMBINATION", ())
+    with pytest.raises(SystemExit, match="COMBINATION is empty"):
+        benchmark.check(args_of("--tuning", "--configs", "combination"))
+    monkeypatch.setattr(benchmark, "COMBINATION", ("lr_5e-4", "noise_0.05", "updates_2"))
+    jobs = commands("--tuning", "--configs", "combination")
+    assert [(job.name, job.seed) for job in jobs] == [
+        (f"{script}_spread_combination", seed) for seed in (1, 2, 3) for script in ("maddpg", "matd3")
+    ]
+    for job in jobs:
+        flags = list(job.command)
+        assert flags[flags.index("--critic-learning-rate") + 1] == "5e-4"
+        assert flags[flags.index("--exploration-noise") + 1] == "0.05"
+        assert flags[flags.index("--updates-per-step") + 1] == "2"
+    paper.check_commands(jobs)
+    monkeypatch.setattr(benchmark, "COMBINATION", ("tau_0.05",))
+    assert {job.name for job in commands("--tuning", "--configs", "combination")} == {"matd3_spread_combination"}
+    for bad in (("lr_5e-4", "lr_3e-3"), ("default",), ("lr_1e-9",)):
+        monkeypatch.setattr(benchmark, "COMBINATION", bad)
+        with pytest.raises(SystemExit, match="COMBINATION must name levels of FACTORS, one per factor"):
+            commands("--tuning", "--configs", "combination")
+
+
+def test_the_recipe_is_the_combination_unless_the_best_level_alone_beats_it():
+    runs = hand_made({"default": [-17.0] * 3, "lr_5e-4": [-15.0] * 3, "noise_0.05": [-16.0] * 3, "combination": [-14.0] * 3})
+    assert benchmark.recipe_rule(runs, ("lr_5e-4", "noise_0.05"))[-1] == (
+        "recipe: --actor-learning-rate 5e-4 --critic-learning-rate 5e-4 --exploration-noise 0.05 (lr_5e-4, noise_0.05)"
+    )
+    runs["maddpg_spread_combination"] = hand_made({"c": [-15.5] * 3})["maddpg_spread_c"]  # below lr_5e-4 alone
+    assert benchmark.recipe_rule(runs, ("lr_5e-4", "noise_0.05"))[-1] == (
+        "recipe: --actor-learning-rate 5e-4 --critic-learning-rate 5e-4 (lr_5e-4)"
+    )
+    assert benchmark.recipe_rule(runs, ("noise_0.05",))[-1] == "recipe: --exploration-noise 0.05 (noise_0.05)"
+    assert benchmark.recipe_rule(runs, ()) == ["recipe: the defaults (no level helps)"]
+    del runs["maddpg_spread_combination"][3]
+    assert benchmark.recipe_rule(runs, ("lr_5e-4", "noise_0.05"))[-1].startswith("recipe: not yet")
+    assert not any(line.startswith("| combination") for line in benchmark.factor_table(runs))
