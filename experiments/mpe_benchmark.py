@@ -6,6 +6,7 @@
     python experiments/mpe_benchmark.py --plot             # the tables and curves of docs/benchmarks.md
     python experiments/mpe_benchmark.py --configs lizhi_maddpg lizhi_matd3      # the peer's runs only
     python experiments/mpe_benchmark.py --tuning --configs combination     # the chosen levels together (COMBINATION)
+    python experiments/mpe_benchmark.py --flocking          # step 6: the recipe on the flocking env, after a cost check
     python experiments/mpe_benchmark.py --tuning --configs mh_passive --seeds 1 2   # step 7: the runs that set MH's eta
     python experiments/mpe_benchmark.py --configs mh_maddpg mh_matd3 de_maddpg seac_maddpg   # step 7: the variants
 
@@ -89,12 +90,20 @@ FACTORS = {
 COMBINATION = None
 # with --tuning, after the recipe: the passive runs that set MH's eta on spread (step 7; seeds 1 2)
 PASSIVE = ("mh_maddpg.py", ("--beta", "0"))
+# --flocking (step 6): spread's recipe against the defaults on the flocking env, the default one and paper.py's preset,
+# if a COST_STEPS run of maddpg.py with it takes at most COST_LIMIT times the defaults' wall time; WORSE is the rule's
+# margin on success (docs/benchmarks.md)
+FLOCKING_ENVS = ("default", "preset")
+COST_STEPS, COST_LIMIT, WORSE = 50_000, 1.5, 0.03
 
 
 @dataclass
 class Args:
     tuning: bool = False
     """run (or list, or --plot) the factor study instead of the benchmark: FACTORS with maddpg.py on spread"""
+    flocking: bool = False
+    """run (or list, or --plot) step 6 instead of the benchmark: the cost check of spread's recipe, then, if it passes,
+    maddpg.py and matd3.py with and without it on the flocking env (default and paper-difficulty), seeds 1-3"""
     configs: tuple[str, ...] | None = None
     """run only these configurations (OURS, PEERS, or with --tuning FACTORS, combination and mh_passive), e.g. maddpg
     matd3 (default: maddpg, matd3 and the peers; --tuning: every factor); the variants (mh_maddpg mh_matd3 de_maddpg
@@ -114,7 +123,8 @@ class Args:
     start_within_h: float | None = None
     """start runs only during the first this many hours; the others wait for a rerun"""
     out: str | None = None
-    """the output folder (default: results/benchmark, or results/benchmark_tuning with --tuning)"""
+    """the output folder (default: results/benchmark, results/benchmark_tuning with --tuning, results/benchmark_flocking
+    with --flocking)"""
     dry_run: bool = False
     """print the commands, one per line, and nothing else"""
     plot: bool = False
@@ -135,7 +145,7 @@ def check(args):
     errors = [f"--configs: unknown {name} (known: {', '.join(known)})" for name in args.configs or () if name not in known]
     names = args.configs or ("maddpg", "matd3")
     waiting = [t for t in args.tasks if RECIPE.get(t) is None and any(n in OURS for n in names)]
-    if waiting and not (args.dry_run or args.plot or args.tuning):
+    if waiting and not (args.dry_run or args.plot or args.tuning or args.flocking):
         errors.append(
             f"our runs on {waiting[0]} wait for its recipe (RECIPE is not fixed yet: docs/benchmarks.md, the factor "
             "study); --configs lizhi_maddpg lizhi_matd3 runs the peer's"
@@ -158,6 +168,14 @@ def check(args):
     errors += [f"--tasks: unknown {task} (known: {', '.join(TASKS)})" for task in args.tasks if task not in TASKS]
     if args.tuning and tuple(args.tasks) not in (("spread",), tuple(TASKS)):
         errors.append("--tuning runs on spread only")
+    if args.flocking and (args.tuning or args.configs):
+        errors.append("--flocking runs its own configurations: no --tuning, no --configs")
+    if args.flocking and not RECIPE["spread"] and not (args.dry_run or args.plot):
+        errors.append(
+            "--flocking waits for spread's recipe (RECIPE is not fixed yet)"
+            if RECIPE["spread"] is None
+            else "--flocking: spread's recipe is the defaults (no level helps): nothing to try on flocking"
+        )
     seeds = (*(args.seeds or ()), *args.peer_seeds)
     if not all(0 <= seed < 2**31 for seed in seeds):
         errors.append(f"--seeds and --peer-seeds must lie in [0, 2**31), got {' '.join(map(str, seeds))}")
@@ -190,9 +208,39 @@ def combined(levels):
     return tuple(flag for level in levels for flag in FACTORS[level])
 
 
+def flocking_jobs(args):
+    """Step 6's jobs: (the cost check: maddpg.py, seed 1, COST_STEPS steps, cost_defaults and cost_recipe; the runs:
+    SCRIPT_ENV_ARM, maddpg and matd3, ENV default or preset, ARM defaults or recipe, seed by seed)."""
+    from paper import PAPER_DIFFICULTY
+
+    kwargs, recipe = {"default": "{}", "preset": PAPER_DIFFICULTY}, RECIPE["spread"] or ()
+    arms = (("defaults", ()), ("recipe", recipe))
+
+    def job(name, script, flags, env, seed, final=("--final-eval-episodes", "256")):
+        command = [sys.executable, os.path.join(ROOT, script), "--seed", str(seed), "--no-cuda", "--exp-name", name]
+        command += ["--env-kwargs", kwargs[env], *final, *flags]
+        if args.total_timesteps != 300_000 and final:
+            command += ["--total-timesteps", str(args.total_timesteps)]
+        return Job(name, seed, tuple(command), (("OMP_NUM_THREADS", "1"),))
+
+    steps = ("--total-timesteps", str(min(COST_STEPS, args.total_timesteps)))
+    cost = [job(f"cost_{arm}", "maddpg.py", (*steps, *flags), "default", 1, final=()) for arm, flags in arms]
+    runs = [
+        job(f"{script}_{env}_{arm}", f"{script}.py", flags, env, seed)
+        for seed in args.seeds or (1, 2, 3)
+        for env in FLOCKING_ENVS
+        for script in ("maddpg", "matd3")
+        for arm, flags in arms
+    ]
+    return cost, runs
+
+
 def make_jobs(args):
     """The runs, seed by seed (a partial benchmark has every configuration), named NAME_TASK (--tuning:
-    maddpg_spread_FACTOR)."""
+    maddpg_spread_FACTOR; --flocking: flocking_jobs's, the cost check first)."""
+    if args.flocking:
+        cost, runs = flocking_jobs(args)
+        return cost + runs
     if args.tuning:
         names, jobs = args.configs or tuple(FACTORS), []
         for seed in args.seeds or (1, 2, 3):
@@ -234,18 +282,19 @@ def make_jobs(args):
     return jobs
 
 
-FINAL_LINE = re.compile(r"final_eval: global_step=\d+, episodes=\d+, eval_return=([^,\s]+)")
+FINAL_LINE = re.compile(r"final_eval: global_step=\d+, episodes=\d+, eval_return=([^,\s]+)(?:, eval_success_rate=(\S+))?")
 HELPS = 0.5  # the factor study's rule (docs/benchmarks.md): the least effect on the mean final return that helps
 
 
 def finished(args):
-    """({NAME: {seed: (curve (evaluations, 3) of step, return, success; final return)}}, {NAME: {seed: commit}},
-    {NAME: {seed: script}}, notes on the jobs left out) of the finished jobs of args."""
+    """({NAME: {seed: (curve (evaluations, 3) of step, return, success; final return; final success, nan on MPE)}},
+    {NAME: {seed: commit}}, {NAME: {seed: script}}, notes on the jobs left out) of the finished jobs of args (with
+    --flocking its runs, not the cost check's)."""
     from plot import load
 
     curves, commits, scripts = load([args.out])
     runs, kept_commits, kept_scripts, notes, not_run = defaultdict(dict), defaultdict(dict), defaultdict(dict), [], 0
-    for job in make_jobs(args):
+    for job in flocking_jobs(args)[1] if args.flocking else make_jobs(args):
         why = unfinished(args.out, job)
         if why == NO_RECORD and not os.path.exists(job_path(args.out, job, "log")):
             not_run += 1  # neither record nor log: not started
@@ -257,7 +306,7 @@ def finished(args):
         if why is not None:
             notes.append(f"{job.name} seed {job.seed} ({why})")
             continue
-        runs[job.name][job.seed] = (curves[job.name][job.seed], float(final[-1]))
+        runs[job.name][job.seed] = (curves[job.name][job.seed], float(final[-1][0]), float(final[-1][1] or "nan"))
         kept_commits[job.name][job.seed] = commits[job.name][job.seed]
         kept_scripts[job.name][job.seed] = scripts[job.name][job.seed]
     if not_run:
@@ -267,11 +316,14 @@ def finished(args):
 
 def finals(seeds, score="final"):
     """array (seeds,) of the runs' scores, in seed order: "final" the 256-episode final return, "last5" the mean of the
-    last 5 periodic evaluations (docs/results.md's final), "auc" the mean of all of them (results.md's auc)."""
+    last 5 periodic evaluations (docs/results.md's final), "auc" the mean of all of them (results.md's auc);
+    "final_success" and "auc_success" the same of the success rate (flocking)."""
     pick = {
         "final": lambda run: run[1],
         "last5": lambda run: run[0][-5:, 1].mean(),
         "auc": lambda run: run[0][:, 1].mean(),
+        "final_success": lambda run: run[2],
+        "auc_success": lambda run: run[0][:, 2].mean(),
     }[score]
     return np.array([pick(seeds[seed]) for seed in sorted(seeds)])
 
@@ -374,9 +426,76 @@ def recipe_rule(runs, levels):
     if len(runs.get(name, {})) < 3:
         return [f"recipe: not yet (the combination {', '.join(levels)} needs maddpg.py's 3 seeds)"]
     together = finals(runs[name]).mean()
-    lines = [f"combination {', '.join(levels)}: maddpg.py mean final return {together:.2f}; best level alone {best} {single[best]:.2f}"]
+    lines = [f"combination {', '.join(levels)}: maddpg.py's mean final return {together:.2f}; the best level alone"]
+    lines[0] += f" ({best}) {single[best]:.2f}"
     picked = levels if together >= single[best] else (best,)
     return lines + [f"recipe: {' '.join(shlex.join(FACTORS[level]) for level in picked)} ({', '.join(picked)})"]
+
+
+def cost_check(args, cost):
+    """(the recipe's wall time over the defaults' in step 6's cost check, None while it is not finished; a line on it)."""
+    records = {}
+    for job in cost:
+        why = unfinished(args.out, job)
+        if why is not None:
+            return None, f"cost check: {job.name} not finished ({why})"
+        records[job.name.removeprefix("cost_")] = read_record(job_path(args.out, job, "json"))
+    walls = {arm: r["wall_time_s"] for arm, r in records.items()}
+    apart = abs(records["recipe"].get("start_time", 0) - records["defaults"].get("start_time", 0))
+    ratio = walls["recipe"] / walls["defaults"]
+    return ratio, (
+        f"cost check (maddpg.py, seed 1, {COST_STEPS} steps, default environment, started {apart:.0f} s apart): "
+        f"defaults {walls['defaults']:.0f} s, recipe {walls['recipe']:.0f} s, ratio {ratio:.2f} (limit {COST_LIMIT})"
+    )
+
+
+def flocking_table(runs):
+    """Markdown lines: step 6's rule (docs/benchmarks.md) per script, environment and score, and its verdict."""
+    lines = [
+        "| script | environment | score | defaults per seed | mean | recipe per seed | mean | difference | recipe seeds "
+        "below the defaults' mean | worse |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    worse, missing = [], []
+    for script in ("maddpg", "matd3"):
+        for env in FLOCKING_ENVS:
+            arms = {arm: runs.get(f"{script}_{env}_{arm}", {}) for arm in ("defaults", "recipe")}
+            if min(len(seeds) for seeds in arms.values()) < 3 or set(arms["defaults"]) != set(arms["recipe"]):
+                missing.append(f"{script} {env}")
+                continue
+            for score in ("final_success", "auc_success"):
+                d, r = finals(arms["defaults"], score), finals(arms["recipe"], score)
+                below = int((r < d.mean()).sum())
+                bad = r.mean() < d.mean() - WORSE and below >= 2
+                worse += [f"{script} {env} {score}"] if bad else []
+                cells = [" ".join(f"{x:.3f}" for x in d), f"{d.mean():.3f}", " ".join(f"{x:.3f}" for x in r)]
+                cells += [f"{r.mean():.3f}", f"{r.mean() - d.mean():+.3f}", str(below), "yes" if bad else "no"]
+                lines.append(f"| {script}.py | {env} | {score.replace('_', ' ')} | {' | '.join(cells)} |")
+    if missing:
+        return lines + [f"\nverdict: not yet (3 seeds of both arms needed: {', '.join(missing)})"]
+    said = f"worse on {', '.join(worse)}: the defaults stay" if worse else "worse on none: the recipe becomes the defaults"
+    return lines + [f"\nverdict: {said}"]
+
+
+def plot_flocking(args):
+    """Print step 6's cost check, its table by the rule and its curves."""
+    from plot import check_commits
+
+    cost, _ = flocking_jobs(args)
+    ratio, line = cost_check(args, cost)
+    print(f"## Step 6: spread's recipe ({shlex.join(RECIPE['spread'] or ())}) on the flocking environment\n\n{line}")
+    if ratio is not None and ratio > COST_LIMIT:
+        print(f"\nverdict: the recipe costs more than {COST_LIMIT}x the defaults: it stays a per-task recipe")
+    runs, commits, scripts, notes = finished(args)
+    if notes:
+        print(f"\nleft out: {', '.join(notes)}")
+    if runs:
+        note = check_commits(commits, args.allow_mixed_commits, scripts, prog="mpe_benchmark.py")
+        print("\n" + "\n".join(flocking_table(runs)) + f"\n\n{note}")
+        for env in FLOCKING_ENVS:
+            env_runs = {name: seeds for name, seeds in runs.items() if f"_{env}_" in name}
+            if env_runs:
+                draw(env_runs, os.path.join(args.figures_dir, f"benchmark_flocking_{env}.png"), f"flocking {env}")
 
 
 PEER_TIME = re.compile(r"^peer_training_s=(\d+)", re.MULTILINE)
@@ -462,9 +581,11 @@ def plot(args):
 
 def main(args):
     check(args)
-    args.out = args.out or os.path.join("results", "benchmark_tuning" if args.tuning else "benchmark")
+    args.out = args.out or os.path.join(
+        "results", "benchmark_tuning" if args.tuning else "benchmark_flocking" if args.flocking else "benchmark"
+    )
     if args.plot:
-        return plot(args)
+        return plot_flocking(args) if args.flocking else plot(args)
     jobs = make_jobs(args)
     if args.dry_run:
         print("\n".join(shlex.join(job.command) for job in jobs), flush=True)
@@ -473,7 +594,16 @@ def main(args):
 
     check_commands([job for job in jobs if not job.command[1].endswith("peer_lizhi.py")])
     make_logs(args.out, "mpe_benchmark.py")
-    return run_all(jobs, args.out, args.workers, args.start_within_h)
+    if not args.flocking:
+        return run_all(jobs, args.out, args.workers, args.start_within_h)
+    cost, runs = flocking_jobs(args)  # the cost check's two runs side by side (nothing else should run then)
+    code = run_all(cost, args.out, min(args.workers, 2), args.start_within_h)
+    ratio, line = cost_check(args, cost)
+    print(line, flush=True)
+    if code or ratio is None or ratio > COST_LIMIT:
+        print(f"the flocking runs are not made: {'the recipe costs more than the limit' if code == 0 else 'rerun'}")
+        return code
+    return run_all(runs, args.out, args.workers, args.start_within_h)
 
 
 if __name__ == "__main__":

@@ -283,3 +283,93 @@ def test_the_recipe_is_the_combination_unless_the_best_level_alone_beats_it():
     del runs["maddpg_spread_combination"][3]
     assert benchmark.recipe_rule(runs, ("lr_5e-4", "noise_0.05"))[-1].startswith("recipe: not yet")
     assert not any(line.startswith("| combination") for line in benchmark.factor_table(runs))
+
+
+def test_step_6_tries_the_recipe_on_flocking_after_its_cost_check(monkeypatch):
+    """--flocking: the cost check first (maddpg.py, seed 1, 50k steps, with and without the recipe), then maddpg.py and
+    matd3.py with and without it on the default env and the paper-difficulty preset, seeds 1-3, 256 final episodes;
+    the recipe's flags in its arm only; refused in one line until the recipe is fixed, or when it is the defaults."""
+    import paper
+
+    monkeypatch.setitem(benchmark.RECIPE, "spread", None)
+    with pytest.raises(SystemExit, match="--flocking waits for spread's recipe"):
+        benchmark.check(args_of("--flocking"))
+    monkeypatch.setitem(benchmark.RECIPE, "spread", ())
+    with pytest.raises(SystemExit, match="recipe is the defaults"):
+        benchmark.check(args_of("--flocking"))
+    with pytest.raises(SystemExit, match="no --tuning, no --configs"):
+        benchmark.check(args_of("--flocking", "--tuning"))
+    monkeypatch.setitem(benchmark.RECIPE, "spread", ("--actor-learning-rate", "5e-4", "--updates-per-step", "2"))
+    benchmark.check(args_of("--flocking"))
+    jobs = commands("--flocking")
+    assert [job.name for job in jobs[:2]] == ["cost_defaults", "cost_recipe"] and len(jobs) == 2 + 2 * 2 * 2 * 3
+    for job in jobs:
+        flags = list(job.command[2:])
+        assert ("--updates-per-step" in flags) == job.name.endswith("_recipe")
+        assert "--env-id" not in flags  # the flocking env, each script's default
+        if job.name.startswith("cost_"):
+            assert job.seed == 1 and flags[flags.index("--total-timesteps") + 1] == "50000"
+            assert flags[flags.index("--env-kwargs") + 1] == "{}" and "--final-eval-episodes" not in flags
+        else:
+            kwargs = "{}" if "_default_" in job.name else paper.PAPER_DIFFICULTY
+            assert flags[flags.index("--env-kwargs") + 1] == kwargs and "--total-timesteps" not in flags
+            assert flags[flags.index("--final-eval-episodes") + 1] == "256"
+            assert job.command[1].endswith(job.name.split("_")[0] + ".py")
+    assert {job.seed for job in jobs[2:]} == {1, 2, 3} and len({(j.name, j.seed) for j in jobs}) == len(jobs)
+    paper.check_commands(jobs)
+
+
+def flocking_runs(scores):
+    """{name: {seed: (curve, final return, final success)}} from {name: [(final success, success over training)]}."""
+    runs = {}
+    for name, pairs in scores.items():
+        for seed, (final, auc) in enumerate(pairs, 1):
+            curve = np.array([[10000.0, -1.0, auc], [20000.0, -1.0, auc]])
+            runs.setdefault(name, {})[seed] = (curve, -1.0, final)
+    return runs
+
+
+def test_step_6_calls_the_recipe_worse_below_the_margin_on_two_of_three_seeds():
+    good = [(0.5, 0.3)] * 3
+    scores = {f"{s}_{e}_{a}": good for s in ("maddpg", "matd3") for e in ("default", "preset") for a in ("defaults", "recipe")}
+    lines = benchmark.flocking_table(flocking_runs(scores))
+    assert lines[-1] == "\nverdict: worse on none: the recipe becomes the defaults" and len(lines) == 2 + 8 + 1
+    scores["matd3_preset_recipe"] = [(0.46, 0.3), (0.46, 0.3), (0.6, 0.3)]  # mean 0.507: not 0.03 below
+    assert benchmark.flocking_table(flocking_runs(scores))[-1].endswith("the recipe becomes the defaults")
+    scores["matd3_preset_recipe"] = [(0.46, 0.3), (0.46, 0.3), (0.5, 0.3)]  # 0.473: 0.027 below
+    assert benchmark.flocking_table(flocking_runs(scores))[-1].endswith("the recipe becomes the defaults")
+    scores["matd3_preset_recipe"] = [(0.3, 0.3), (0.6, 0.3), (0.6, 0.3)]  # 0.5 - 0.0 mean: 1 seed below only
+    assert benchmark.flocking_table(flocking_runs(scores))[-1].endswith("the recipe becomes the defaults")
+    scores["matd3_preset_recipe"] = [(0.3, 0.3), (0.4, 0.3), (0.6, 0.3)]  # 0.433, 2 of 3 below
+    assert benchmark.flocking_table(flocking_runs(scores))[-1] == (
+        "\nverdict: worse on matd3 preset final_success: the defaults stay"
+    )
+    scores["maddpg_default_recipe"] = [(0.5, 0.2)] * 3  # success over training 0.1 below
+    assert (
+        "worse on maddpg default auc_success, matd3 preset final_success"
+        in benchmark.flocking_table(flocking_runs(scores))[-1]
+    )
+    del scores["maddpg_default_recipe"]
+    assert "not yet" in benchmark.flocking_table(flocking_runs(scores))[-1]
+
+
+def test_step_6_makes_the_flocking_runs_only_when_the_cost_check_passes(monkeypatch, tmp_path):
+    out = str(tmp_path)
+    monkeypatch.setitem(benchmark.RECIPE, "spread", ("--updates-per-step", "2"))
+    args = args_of("--flocking", "--out", out)
+    cost, runs = benchmark.flocking_jobs(args)
+    assert benchmark.cost_check(args, cost)[0] is None
+    calls = []
+    monkeypatch.setattr(benchmark, "run_all", lambda jobs, *rest: calls.append([j.name for j in jobs]) or 0)
+    for wall, made in ((900.0, False), (700.0, True)):
+        for job, w in zip(cost, (500.0, wall)):
+            fake_run(out, job, [-1.0], None)
+            with open(os.path.join(out, "logs", f"{job.name}__1.json")) as f:
+                record = json.load(f)
+            with open(os.path.join(out, "logs", f"{job.name}__1.json"), "w") as f:
+                json.dump({**record, "wall_time_s": w}, f)
+        ratio, line = benchmark.cost_check(args, cost)
+        assert ratio == wall / 500.0 and f"ratio {wall / 500.0:.2f} (limit 1.5)" in line
+        calls.clear()
+        assert benchmark.main(args_of("--flocking", "--out", out)) == 0
+        assert calls == [["cost_defaults", "cost_recipe"]] + ([[job.name for job in runs]] if made else [])
