@@ -21,6 +21,19 @@ runs that end at another step than the others.
 Added after the matrix ran, as notes that change no verdict: an end of a CI of P(A > B) that lies within resampling
 noise of 1/2 is marked borderline (borderline_ends); a part whose runs all score the same says so (a tie at that
 value); a stability claim gets a line on how instability goes with learning (instability_note).
+
+The mid-band study's rules (issue 31, docs/results.md), each a keyword of claims_report, off by default so the
+matrix's verdicts stay as they were judged:
+    finals     {name: {seed: (step, return, success)}} of each run's end-of-training evaluation (plot.load_finals):
+               "final", "margin" and "gain" use it instead of the mean of the last evaluations
+    relative   stability relative to the level a run reaches: "instability" becomes its instability over its level
+               (the mean of its second-half evaluations minus its first one, relative_instability); a run that has
+               not learned (second-half success below LEARNED, or no level gained) has none, and a part with fewer
+               than MIN_SEEDS learned runs on a side is "not judged"
+    mc_seeds   the Monte Carlo error of every CI end: the bootstrap repeated with this many generator seeds in numpy
+               (resampled_improvement, resampled_iqm_gap; the same resamples as rliable's, other draws), the standard
+               deviation of each end over them; a part, and a claim resting on it, is "fragile" when an end of its CI
+               lies within two of them of its threshold (1/2, or MARGIN)
 """
 
 from dataclasses import dataclass
@@ -28,9 +41,11 @@ from dataclasses import dataclass
 import numpy as np
 from plot import MIN_SEEDS, RETURN, SUCCESS, curves, final_scores, interval_estimates, probability_of_improvement, verdict
 from rliable import metrics
+from scipy import stats
 
 MARGIN = 0.1  # "by a large margin", "largely superior": at least 10 points of final success rate between the IQMs
 BORDERLINE_REPS = 200_000  # resamples behind borderline_ends, a hundred times the CIs' 2,000
+LEARNED = 0.05  # relative stability: a run has learned when its second-half evaluations succeed at least this often
 SCORES = ("final", "auc", "early_auc", "gain", "instability", "margin")
 BOTH = (SUCCESS, RETURN)
 FIG2_BASELINES = ("maddpg", "maddpg_gr", "de_maddpg", "seac_maddpg")
@@ -106,10 +121,14 @@ CLAIMS = {
 }
 
 
-def scores(seeds, score, column, last):
-    """array (seeds,): each run's score (see the module's docstring) on column, the runs cut to the shortest."""
+def scores(seeds, score, column, last, final=None):
+    """array (seeds,): each run's score (see the module's docstring) on column, the runs cut to the shortest; final
+    ({seed: (step, return, success)} of the end-of-training evaluations) is then "final" (in "margin" and "gain" too)."""
     c = curves(seeds)  # (evaluations, 3, seeds)
     steps, values = c[:, 0, 0], c[:, column]
+    if final is not None and score in ("final", "margin", "gain"):
+        ended = np.array([final[seed][column] for seed in seeds])
+        return ended - values[0] if score == "gain" else ended
     if score in ("final", "margin"):
         return final_scores(seeds, last)[:, column]
     if score == "auc":
@@ -126,21 +145,57 @@ def scores(seeds, score, column, last):
     raise ValueError(f"unknown score {score!r}, not one of {SCORES}")
 
 
+def relative_instability(seeds, column):
+    """array (seeds,): each run's instability on column over the level it reaches there, the mean of its second-half
+    evaluations minus its first evaluation; NaN for a run that has not learned: its second-half success rate below
+    LEARNED, or no level gained on column (not learning is not stability)."""
+    c = curves(seeds)
+    late = c[:, 0, 0] > c[-1, 0, 0] / 2
+    level = c[late, column].mean(0) - c[0, column]
+    learned = (c[late, SUCCESS].mean(0) >= LEARNED) & (level > 0)
+    return np.where(learned, scores(seeds, "instability", column, 0) / np.where(learned, level, 1.0), np.nan)
+
+
 def iqm_gap(a, b):
     return np.array([metrics.aggregate_iqm(a) - metrics.aggregate_iqm(b)])
 
 
-def resampled_improvement(a, b, reps):
+def resampled_improvement(a, b, reps, seed=0):
     """array (reps,): P(A > B) (a tie counting one half) of reps stratified bootstrap resamples of the scores a (seeds,)
-    and b (seeds,), each side's seeds drawn with replacement as rliable draws them, seeded; in numpy, since rliable
-    makes a scipy call per resample. A resample's P is its wins over pairs: count_a @ wins @ count_b / pairs, where
-    count_a says how often it drew each seed of a."""
+    and b (seeds,), each side's seeds drawn with replacement as rliable draws them, from generator seed; in numpy,
+    since rliable makes a scipy call per resample. A resample's P is its wins over pairs: count_a @ wins @ count_b /
+    pairs, where count_a says how often it drew each seed of a."""
     a, b = np.round(a, 9), np.round(b, 9)  # as plot.probability_of_improvement
     wins = (a[:, None] > b[None]) + 0.5 * (a[:, None] == b[None])  # (seeds of a, seeds of b)
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(seed)
     count_a = rng.multinomial(len(a), np.full(len(a), 1 / len(a)), size=reps)  # (reps, seeds of a)
     count_b = rng.multinomial(len(b), np.full(len(b), 1 / len(b)), size=reps)  # (reps, seeds of b)
     return np.einsum("ri,ij,rj->r", count_a, wins, count_b) / (len(a) * len(b))
+
+
+def resampled_iqm_gap(a, b, reps, seed=0):
+    """array (reps,): the IQM of a minus the IQM of b (rliable's aggregate_iqm, a 25% trimmed mean) of reps stratified
+    bootstrap resamples, from generator seed."""
+    rng = np.random.default_rng(seed)
+    draw = lambda x: x[rng.integers(0, len(x), size=(reps, len(x)))]  # noqa: E731
+    return stats.trim_mean(draw(a), 0.25, axis=1) - stats.trim_mean(draw(b), 0.25, axis=1)
+
+
+def fragile_ends(a, b, reps, mc_seeds, ends, margin=False):
+    """The ends of a part's 95% CI (ends: (low, high)) that lie within two Monte Carlo standard deviations of their
+    threshold (1/2 for P(A > B), MARGIN for a margin part's IQM gap), as text; the standard deviation of each end over
+    mc_seeds repeats of the bootstrap with reps resamples from other generator seeds (a deterministic end, every
+    resample alike, is never fragile)."""
+    resample = resampled_iqm_gap if margin else resampled_improvement
+    threshold = MARGIN if margin else 0.5
+    repeats = np.array([np.percentile(resample(a, b, reps, seed), [2.5, 97.5]) for seed in range(mc_seeds)])
+    repeats = np.round(repeats, 9)  # 0.6 - 0.5 is 0.0999...: float noise is no Monte Carlo error
+    sd = repeats.std(0, ddof=1)
+    return [
+        f"{name} end {end:.3f} fragile: within 2 x {s:.4f} (its sd over {mc_seeds} bootstrap seeds) of {threshold:g}"
+        for name, end, s in zip(("lower", "upper"), ends, sd)
+        if s > 1e-9 and abs(end - threshold) <= 2 * s  # a deterministic end: the std of equal floats is not 0 exactly
+    ]
 
 
 def borderline_ends(a, b, reps):
@@ -156,29 +211,59 @@ def borderline_ends(a, b, reps):
     return ends
 
 
-def judge_part(runs, part, last, reps):
-    """(the measurement as text, "supported" / "not supported" / "inconclusive") of one part."""
-    a, b = (scores(runs[name], part.score, part.column, last) for name in (part.a, part.b))
+def judge_part(runs, part, last, reps, finals=None, relative=False, mc_seeds=0):
+    """(the measurement as text, "supported" / "not supported" / "inconclusive" / "not judged", with ", fragile" when
+    mc_seeds marks it so) of one part; finals, relative and mc_seeds as claims_report's."""
+    if relative and part.score == "instability":
+        a, b = (relative_instability(runs[name], part.column) for name in (part.a, part.b))
+        learned = {name: x[~np.isnan(x)] for name, x in ((part.a, a), (part.b, b))}
+        if min(len(x) for x in learned.values()) < MIN_SEEDS:
+            said = ", ".join(f"{name} learned in {len(learned[name])} of {len(runs[name])} runs" for name in learned)
+            return f"{said} (stability relative to the level needs {MIN_SEEDS} learned runs a side)", "not judged"
+        a, b = learned.values()
+    else:
+        a, b = (
+            scores(runs[name], part.score, part.column, last, None if finals is None else finals[name])
+            for name in (part.a, part.b)
+        )
     if np.isnan(a).any() or np.isnan(b).any():  # an env without a success rate
         return "no values (NaN)", "inconclusive"
-    if part.score == "margin":
+    margin = part.score == "margin"
+    if margin:
         points, cis = interval_estimates({"gap": (a[:, None], b[:, None])}, iqm_gap, reps)
         gap, low, high = np.round([points["gap"][0], *cis["gap"][:, 0]], 9)  # 0.7 - 0.6 is 0.0999...: a gap of 0.1
         judged = "supported" if low >= MARGIN else "not supported" if high < MARGIN else "inconclusive"
-        return f"IQM gap {gap:+.2f} [{low:+.2f}, {high:+.2f}] (needs >= {MARGIN})", judged
-    point, low, high = probability_of_improvement(a, b, reps)
-    outcome = verdict(low, high, min(len(a), len(b)))
-    judged = {"better": "supported", "worse": "not supported", "equal": "not supported"}.get(outcome, "inconclusive")
-    every = np.unique(np.round(np.concatenate([a, b]), 9))
-    notes = [f"every run {every[0]:.2f}: a tie"] if len(every) == 1 else borderline_ends(a, b, reps)
-    return "; ".join([f"P(A > B) = {point:.2f} [{low:.2f}, {high:.2f}]", *notes]), judged
+        measured, notes = f"IQM gap {gap:+.2f} [{low:+.2f}, {high:+.2f}] (needs >= {MARGIN})", []
+    else:
+        point, low, high = probability_of_improvement(a, b, reps)
+        outcome = verdict(low, high, min(len(a), len(b)))
+        judged = {"better": "supported", "worse": "not supported", "equal": "not supported"}.get(outcome, "inconclusive")
+        every = np.unique(np.round(np.concatenate([a, b]), 9))
+        tie = [f"every run {every[0]:.2f}: a tie"] if len(every) == 1 else []
+        measured, notes = (
+            f"P(A > B) = {point:.2f} [{low:.2f}, {high:.2f}]",
+            tie or ([] if mc_seeds else borderline_ends(a, b, reps)),
+        )
+        measured += f" ({len(a)} vs {len(b)} learned runs)" if relative and part.score == "instability" else ""
+    fragile = fragile_ends(a, b, reps, mc_seeds, (low, high), margin) if mc_seeds else []
+    return "; ".join([measured, *notes, *fragile]), judged + (", fragile" if fragile else "")
 
 
 def judge_claim(verdicts):
-    """A claim's verdict from its parts' verdicts."""
-    if "not supported" in verdicts:
-        return "not supported"
-    return "supported" if all(v == "supported" for v in verdicts) else "inconclusive"
+    """A claim's verdict from its parts' verdicts (", fragile" marks a part whose CI end lies within Monte Carlo error
+    of its threshold): not supported when any part is (fragile when each such part is), supported when every part is
+    (fragile when any is), "not judged" when no part could be, otherwise inconclusive (fragile when any part is: one
+    could tip it)."""
+    plain = [v.removesuffix(", fragile") for v in verdicts]
+    fragile = [v.endswith(", fragile") for v in verdicts]
+    if "not supported" in plain:
+        deciding = [f for v, f in zip(plain, fragile) if v == "not supported"]
+        return "not supported" + (", fragile" if all(deciding) else "")
+    if all(v == "supported" for v in plain):
+        return "supported" + (", fragile" if any(fragile) else "")
+    if all(v == "not judged" for v in plain):
+        return "not judged"
+    return "inconclusive" + (", fragile" if any(fragile) else "")
 
 
 def unjudgeable(runs, names):
@@ -218,9 +303,10 @@ def instability_note(runs, names, last, labels):
     )
 
 
-def claims_report(runs, figures, last, reps, labels=None):
+def claims_report(runs, figures, last, reps, labels=None, finals=None, relative=False, mc_seeds=0):
     """Markdown lines: for each claim of the figures, its verdict, then a table of its parts; labels: {figure: {name:
-    legend label}} (default: the names)."""
+    legend label}} (default: the names); finals, relative, mc_seeds: the mid-band study's rules (the module's
+    docstring), off by default."""
     lines = []
     for figure in figures:
         names = (labels or {}).get(figure, {})
@@ -229,7 +315,17 @@ def claims_report(runs, figures, last, reps, labels=None):
             if why:
                 lines += [f'**{figure}: "{words}": not judged** ({why})', ""]
                 continue
-            judged = [judge_part(runs, part, last, reps) for part in parts]
+            if finals is not None:
+                no_final = sorted(
+                    {n for part in parts for n in (part.a, part.b) if not set(runs[n]) <= set(finals.get(n, {}))}
+                )
+                if no_final:
+                    lines += [
+                        f'**{figure}: "{words}": not judged** (no end-of-training evaluation: {", ".join(no_final)})',
+                        "",
+                    ]
+                    continue
+            judged = [judge_part(runs, part, last, reps, finals, relative, mc_seeds) for part in parts]
             lines += [f'**{figure}: "{words}": {judge_claim([v for _, v in judged])}**', ""]
             lines += ["| A beats B | score | measured | part |", "|---|---|---|---|"]
             for part, (measured, v) in zip(parts, judged):

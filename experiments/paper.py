@@ -30,6 +30,7 @@ import shutil
 import sys
 import time
 from dataclasses import dataclass
+from typing import Literal
 
 import runner
 import tyro
@@ -40,6 +41,7 @@ import flocking_env  # noqa: E402 (the env's own check of --env-kwargs)
 
 # the environment the matrix runs on, chosen by MADDPG's success alone before any MH run on it (docs/flocking_env.md)
 PAPER_DIFFICULTY = '{"n_agents": 8, "sensing_radius": 0.6}'
+MC_SEEDS = 20  # --rules mid-band: the bootstrap's generator seeds behind each CI end's Monte Carlo error (issue 31)
 
 # NAME: (script, its flags); NAME is also the run's --exp-name, so logs and TensorBoard runs never collide
 CONFIGS = {
@@ -101,6 +103,13 @@ class Args:
     """the seeds of every configuration"""
     total_timesteps: int | None = None
     """environment steps of every run (default: the scripts' own, 300,000)"""
+    final_eval_episodes: int | None = None
+    """an end-of-training evaluation of every run on this many episodes (the scripts' --final-eval-episodes; default:
+    none); the mid-band rules of --plot judge "final" by it"""
+    eta: float | None = None
+    """--eta of the MH configurations (mh_*), e.g. recalibrated on another environment (default: the scripts' own)"""
+    updates_per_step: int | None = None
+    """--updates-per-step of every run (default: the scripts' own, 1); give such runs their own --out"""
     workers: int = os.cpu_count() or 1
     """runs at a time on this machine (each gets one thread)"""
     start_within_h: float | None = None
@@ -132,6 +141,10 @@ class Args:
     """--plot: evaluations averaged for the final performance"""
     reps: int = 2000
     """--plot: bootstrap resamples behind every confidence interval"""
+    rules: Literal["matrix", "mid-band"] = "matrix"
+    """--plot: judge the claims by the matrix's rules (docs/results.md) or the mid-band study's (issue 31): "final" the
+    end-of-training evaluation, stability relative to the level reached, every CI end's Monte Carlo error over
+    MC_SEEDS bootstrap seeds and "fragile" marks (claims.py)"""
     allow_mixed_commits: bool = False
     """--plot: draw a figure whose runs' logs record different git commits"""
 
@@ -191,6 +204,12 @@ def make_jobs(args):
             command += [*flags, "--env-kwargs", args.env_kwargs]
             if args.total_timesteps is not None:
                 command += ["--total-timesteps", str(args.total_timesteps)]
+            if args.final_eval_episodes is not None:
+                command += ["--final-eval-episodes", str(args.final_eval_episodes)]
+            if args.eta is not None and name.startswith("mh_"):
+                command += ["--eta", repr(args.eta)]
+            if args.updates_per_step is not None:
+                command += ["--updates-per-step", str(args.updates_per_step)]
             env = {"OMP_NUM_THREADS": "1"}
             if args.track:
                 command += ["--track", "--wandb-project-name", args.wandb_project_name]
@@ -305,7 +324,17 @@ def plot_figures(args):
     """Draw FIGURES_DIR/paper_FIG.png for every figure from the logs in OUT and print its two tables, then the paper's
     claims about the figures with their verdicts (claims.py), then what the runs cost (cost_table)."""
     from claims import claims_report  # matplotlib and rliable take seconds to import: only --plot needs them
-    from plot import STD_NOTE, check_commits, check_figure_path, complete_runs, draw, final_table, improvement_table, load
+    from plot import (
+        STD_NOTE,
+        check_commits,
+        check_figure_path,
+        complete_runs,
+        draw,
+        final_table,
+        improvement_table,
+        load,
+        load_finals,
+    )
 
     for figure in args.figures:
         check_figure_path(os.path.join(args.figures_dir, f"paper_{figure}.png"), prog="paper.py")
@@ -358,9 +387,18 @@ def plot_figures(args):
         if missing:
             print(f"missing: {', '.join(missing)}")
         print()
-    print("## The paper's claims, judged by the rules of docs/results.md\n")
     labels = {figure: FIGURES[figure][1] for figure in args.figures}
-    print("\n".join(claims_report(runs, args.figures, args.last, args.reps, labels)))
+    if args.rules == "mid-band":
+        print("## The paper's claims, judged by the mid-band study's rules (docs/results.md, issue 31)\n")
+        finals = {
+            name: {seed: f for seed, f in seeds.items() if seed in runs.get(name, {})}
+            for name, seeds in load_finals([args.out]).items()
+        }
+        report = claims_report(runs, args.figures, args.last, args.reps, labels, finals, relative=True, mc_seeds=MC_SEEDS)
+    else:
+        print("## The paper's claims, judged by the rules of docs/results.md\n")
+        report = claims_report(runs, args.figures, args.last, args.reps, labels)
+    print("\n".join(report))
     print("\n## What the finished runs cost\n")
     print("\n".join(cost_table(args)))
 

@@ -40,7 +40,7 @@ import numpy as np  # noqa: E402
 from rliable import library as rly  # noqa: E402
 from rliable import metrics  # noqa: E402
 
-EVAL_LINE = re.compile(r"global_step=(\d+), SPS=\d+, eval_return=(\S+), eval_success_rate=(\S+)")
+EVAL_LINE = re.compile(r"global_step=(\d+), SPS=\d+, eval_return=([^,\s]+), eval_success_rate=(\S+)")
 COMMIT_LINE = re.compile(r"^# git commit (\S+)$", re.MULTILINE)
 SCRIPT_WORD = re.compile(r"(\S+\.py)(?:\s|$)")  # the script in a log's first line, the command
 SUCCESS, RETURN = 2, 1  # columns of a run's evaluations: step, return, success
@@ -66,6 +66,25 @@ def load(folders):
                 script = SCRIPT_WORD.search(text.split("\n", 1)[0])
                 scripts[name][int(seed)] = os.path.basename(script.group(1)) if script else None
     return runs, commits, scripts
+
+
+FINAL_EVAL_LINE = re.compile(r"final_eval: global_step=(\d+), episodes=\d+, eval_return=([^,\s]+), eval_success_rate=(\S+)")
+
+
+def load_finals(folders):
+    """{name: {seed: array (3,) of step, return, success}} of every log's end-of-training evaluation (the scripts'
+    `final_eval:` line, --final-eval-episodes); a log without one is left out."""
+    finals = defaultdict(dict)
+    for folder in folders:
+        for path in sorted(glob.glob(os.path.join(folder, "logs", "*__*.log"))):
+            name, seed = os.path.basename(path)[: -len(".log")].rsplit("__", 1)
+            if not (seed.isdigit() and os.path.isfile(path)):
+                continue
+            with open(path, errors="replace") as f:
+                found = FINAL_EVAL_LINE.findall(f.read())
+            if found:
+                finals[name][int(seed)] = np.array([float(x) for x in found[-1]])
+    return dict(finals)
 
 
 def records_without_logs(folders, names=None):

@@ -73,3 +73,106 @@ def test_a_stability_claim_says_how_instability_goes_with_learning():
     assert note in lines[claim:] and lines.count(note) == 1  # under the stability claim, not under the others
     runs["de_matd3"] = {s: np.where(np.arange(3) == 2, np.nan, r) for s, r in steady.items()}  # no success rate
     assert claims.instability_note(runs, ["de_matd3", "mh_matd3"], 1, {}) is None
+
+
+# The mid-band study's rules (issue 31): the end-of-training evaluation as "final", stability relative to the level
+# reached, and the Monte Carlo error of every CI end with "fragile" marks.
+
+
+def test_the_end_of_training_evaluation_is_final_when_given():
+    """By their last periodic evaluations A is below B; by their end-of-training evaluations it is above."""
+    runs = {"a": one_evaluation([0.1, 0.1, 0.1]), "b": one_evaluation([0.5, 0.5, 0.5])}
+    finals = {"a": {s: np.array([300, 0.0, 0.9]) for s in (1, 2, 3)}, "b": {s: np.array([300, 0.0, 0.2]) for s in (1, 2, 3)}}
+    part = claims.Part("final", claims.SUCCESS, "a", "b")
+    assert claims.judge_part(runs, part, 1, 200)[1] == "not supported"
+    assert claims.judge_part(runs, part, 1, 200, finals)[1] == "supported"
+    gain = claims.scores(runs["a"], "gain", claims.SUCCESS, 1, finals["a"])
+    assert np.allclose(gain, 0.9 - 0.1)  # final minus the first evaluation
+    del finals["b"][2]
+    lines = claims.claims_report(
+        {"mh_matd3": runs["a"], "matd3": runs["b"], **{n: runs["b"] for n in claims.FIG4_BASELINES}},
+        ["fig4"],
+        1,
+        50,
+        finals=finals,
+    )
+    assert any("not judged** (no end-of-training evaluation:" in line for line in lines)
+
+
+def test_stability_relative_to_the_level_leaves_out_runs_that_have_not_learned():
+    """Steps 1-6, second half 4-6. A learner at success level 0.5 wobbling +-0.1 has instability 4 * 0.1 / 9 and relative
+    instability that over 0.5; a run that never succeeds has none, so a claim that rests on it is not judged, where the
+    matrix's absolute rule called the non-learner the more stable."""
+
+    def run(level, wobble):
+        late = {4: level, 5: level + wobble, 6: level}
+        return np.array([[t, 0.0, late.get(t, 0.0)] for t in range(1, 7)])
+
+    learner = {s: run(0.5, 0.1 * s) for s in (1, 2, 3)}
+    flat = {s: run(0.0, 0.0) for s in (1, 2, 3)}
+    rel = claims.relative_instability(learner, claims.SUCCESS)
+    assert np.allclose(rel, [4 * 0.1 * s / 9 / (0.5 + 0.1 * s / 3) for s in (1, 2, 3)])
+    assert np.isnan(claims.relative_instability(flat, claims.SUCCESS)).all()
+    runs = {"flat": flat, "learner": learner}
+    part = claims.Part("instability", claims.SUCCESS, "flat", "learner")
+    assert claims.judge_part(runs, part, 1, 200)[1] == "not supported"  # absolute: the flat run fluctuates less
+    measured, judged = claims.judge_part(runs, part, 1, 200, relative=True)
+    assert judged == "not judged" and measured.startswith("flat learned in 0 of 3 runs, learner learned in 3 of 3 runs")
+    steady = {s: run(0.5, 0.01) for s in (1, 2, 3)}  # the same level, a tenth of the wobble
+    runs["steady"] = steady
+    measured, judged = claims.judge_part(
+        runs, claims.Part("instability", claims.SUCCESS, "learner", "steady"), 1, 200, relative=True
+    )
+    assert judged == "supported" and measured.endswith("(3 vs 3 learned runs)")
+    assert claims.judge_claim(["not judged", "not judged"]) == "not judged"
+    assert claims.judge_claim(["supported", "not judged"]) == "inconclusive"
+
+
+def test_resampled_iqm_gap_matches_rliables_bootstrap_within_resampling_noise():
+    from plot import interval_estimates
+
+    a, b = np.array([0.5, 0.6, 0.62, 0.7, 0.9, 0.3]), np.array([0.4, 0.45, 0.5, 0.55, 0.2, 0.52])
+    _, cis = interval_estimates({"gap": (a[:, None], b[:, None])}, claims.iqm_gap, 5000)
+    ours = np.percentile(claims.resampled_iqm_gap(a, b, 5000), [2.5, 97.5])
+    assert np.allclose(ours, cis["gap"][:, 0], atol=0.015)
+    p = claims.resampled_improvement(a, b, 5000, seed=3)
+    from plot import probability_of_improvement
+
+    assert np.allclose(np.percentile(p, [2.5, 97.5]), probability_of_improvement(a, b, 5000)[1:], atol=0.03)
+
+
+def test_a_ci_end_within_two_monte_carlo_sds_of_its_threshold_is_fragile():
+    """The matrix's MH-MATD3 against MATD3 on success: the upper end 0.48 at 2,000 resamples lies within Monte Carlo
+    error of 1/2 (at 2,000 resamples the end moves by about 0.02 between generator seeds); ten runs against ten
+    separated ones are never fragile."""
+    runs = {"mh": one_evaluation(MH_MATD3_SUCCESS), "plain": one_evaluation(MATD3_SUCCESS)}
+    part = claims.Part("final", claims.SUCCESS, "mh", "plain")
+    measured, judged = claims.judge_part(runs, part, 1, 2000, mc_seeds=20)
+    assert judged == "not supported, fragile" and "upper end 0.480 fragile: within 2 x" in measured
+    assert "borderline" not in measured  # the Monte Carlo error replaces the borderline note
+    runs = {"hi": one_evaluation(np.arange(10) / 20 + 0.5), "lo": one_evaluation(np.arange(10) / 20)}
+    assert claims.judge_part(runs, claims.Part("final", claims.SUCCESS, "hi", "lo"), 1, 2000, mc_seeds=20)[1] == "supported"
+    gap = claims.fragile_ends(np.full(5, 0.6), np.full(5, 0.5), 2000, 20, (0.1, 0.1), margin=True)
+    assert gap == []  # every resample gives the same gap: deterministic, not fragile
+
+
+def test_a_claim_is_fragile_when_a_part_deciding_it_is():
+    assert claims.judge_claim(["supported", "supported, fragile"]) == "supported, fragile"
+    assert claims.judge_claim(["supported", "supported"]) == "supported"
+    assert claims.judge_claim(["not supported", "not supported, fragile"]) == "not supported"  # one robust refusal
+    assert claims.judge_claim(["supported", "not supported, fragile"]) == "not supported, fragile"
+    assert claims.judge_claim(["inconclusive", "supported, fragile"]) == "inconclusive, fragile"
+    assert claims.judge_claim(["inconclusive", "supported"]) == "inconclusive"
+
+
+def test_load_finals_reads_the_last_end_of_training_evaluation(tmp_path):
+    from plot import load_finals
+
+    (tmp_path / "logs").mkdir()
+    (tmp_path / "logs" / "maddpg__3.log").write_text(
+        "python maddpg.py\n# git commit abc\nglobal_step=10000, SPS=1, eval_return=1.00, eval_success_rate=0.10\n"
+        "final_eval: global_step=300000, episodes=256, eval_return=2.50, eval_success_rate=0.45\n"
+    )
+    (tmp_path / "logs" / "matd3__1.log").write_text("global_step=10000, SPS=1, eval_return=1.00, eval_success_rate=0.10\n")
+    finals = load_finals([str(tmp_path)])
+    assert list(finals) == ["maddpg"] and np.array_equal(finals["maddpg"][3], [300000, 2.5, 0.45])

@@ -202,9 +202,10 @@ def write_log(folder, name, seed, commit, success, returns):
         f.write("\n".join(lines) + "\n")
 
 
-def finish(folder, names, seeds=(1, 2, 3)):
-    """The records run_job writes when the runs NAME__SEED of the default matrix end with exit code 0."""
-    for job in paper.make_jobs(tyro.cli(paper.Args, args=["--seeds", *map(str, seeds)])):
+def finish(folder, names, seeds=(1, 2, 3), argv=()):
+    """The records run_job writes when the runs NAME__SEED of the default matrix (with paper.py's argv) end with exit
+    code 0."""
+    for job in paper.make_jobs(tyro.cli(paper.Args, args=["--seeds", *map(str, seeds), *argv])):
         if job.name in names:
             with open(paper.job_path(str(folder), job, "json"), "w") as f:
                 json.dump({"command": list(job.command), "exit_code": 0, "wall_time_s": 1.0, "git_commit": "a" * 40}, f)
@@ -638,3 +639,40 @@ def test_the_cost_table_sums_the_finished_runs_records_and_their_wall_time(tmp_p
     (tmp_path / "logs" / "maddpg__1.log").unlink()  # a run whose log is gone is not finished: it costs nothing here
     assert paper.cost_table(args)[4] == "\n3 finished runs, 2.67 run-hours: about 1.3 hours at --workers 2"
     assert paper.cost_table(tyro.cli(paper.Args, args=["--out", str(tmp_path), "--seeds", "3"])) == ["no finished runs yet"]
+
+
+def test_the_mid_band_flags_reach_their_commands():
+    """--final-eval-episodes and --updates-per-step go to every run, --eta to the MH configurations only (the
+    ablations are MH runs too)."""
+    argv = ["--seeds", "21", "--final-eval-episodes", "256", "--eta", "0.0012", "--updates-per-step", "4"]
+    jobs = paper.make_jobs(tyro.cli(paper.Args, args=argv))
+    assert len(jobs) == 12
+    for job in jobs:
+        command = " ".join(job.command)
+        assert "--final-eval-episodes 256" in command and "--updates-per-step 4" in command
+        assert ("--eta 0.0012" in command) == job.name.startswith("mh_")
+    assert not any("--eta" in job.command for job in paper.make_jobs(tyro.cli(paper.Args, args=["--seeds", "21"])))
+    paper.check_commands(jobs[:1])
+
+
+def test_paper_plot_judges_the_claims_by_the_mid_band_rules_on_their_final_evaluations(tmp_path, capsys):
+    names = paper.FIGURES["fig3"][1]
+    synthetic_runs(tmp_path, names)
+    finish(tmp_path, names, argv=["--final-eval-episodes", "256"])
+    argv = ["--plot", "--out", str(tmp_path), "--figures-dir", str(tmp_path / "figures"), "--reps", "100"]
+    argv += ["--figures", "fig3", "--final-eval-episodes", "256", "--rules", "mid-band"]
+    paper_main(*argv)
+    printed = capsys.readouterr().out
+    assert "judged by the mid-band study's rules" in printed
+    claim = '**fig3: "MH-MADDPG is largely superior to the three ablations throughout training": not judged**'
+    assert f"{claim} (no end-of-training evaluation" in printed
+    for k, name in enumerate(names):  # the end-of-training evaluations reverse the order: MH-MADDPG now the best
+        for seed in (1, 2, 3):
+            with open(tmp_path / "logs" / f"{name}__{seed}.log", "a") as f:
+                line = f"eval_return={9 - k:.2f}, eval_success_rate={0.9 - 0.2 * k:.2f}"
+                f.write(f"final_eval: global_step=80000, episodes=256, {line}\n")
+    paper_main(*argv)
+    printed = capsys.readouterr().out
+    assert "| MH-MADDPG > no MARL | final, return | P(A > B) = 1.00 [1.00, 1.00] | supported |" in printed
+    paper_main(*argv[:-2])  # the matrix's rules: the mean of the last 5 periodic evaluations, MH-MADDPG the worst
+    assert "| MH-MADDPG > no MARL | final, return | P(A > B) = 0.00 [0.00, 0.00] | not supported |" in capsys.readouterr().out
