@@ -215,6 +215,8 @@ def judge_part(runs, part, last, reps, finals=None, relative=False, mc_seeds=0):
     """(the measurement as text, "supported" / "not supported" / "inconclusive" / "not judged", with ", fragile" when
     mc_seeds marks it so) of one part; finals, relative and mc_seeds as claims_report's."""
     if relative and part.score == "instability":
+        if any(np.isnan(curves(runs[name])[:, SUCCESS]).any() for name in (part.a, part.b)):  # no success: no level
+            return "no values (NaN)", "inconclusive"
         a, b = (relative_instability(runs[name], part.column) for name in (part.a, part.b))
         learned = {name: x[~np.isnan(x)] for name, x in ((part.a, a), (part.b, b))}
         if min(len(x) for x in learned.values()) < MIN_SEEDS:
@@ -222,8 +224,9 @@ def judge_part(runs, part, last, reps, finals=None, relative=False, mc_seeds=0):
             return f"{said} (stability relative to the level needs {MIN_SEEDS} learned runs a side)", "not judged"
         a, b = learned.values()
     else:
+        ended = part.score in ("final", "gain", "margin")  # the scores finals replaces; the others need none
         a, b = (
-            scores(runs[name], part.score, part.column, last, None if finals is None else finals[name])
+            scores(runs[name], part.score, part.column, last, None if finals is None or not ended else finals[name])
             for name in (part.a, part.b)
         )
     if np.isnan(a).any() or np.isnan(b).any():  # an env without a success rate
@@ -316,9 +319,8 @@ def claims_report(runs, figures, last, reps, labels=None, finals=None, relative=
                 lines += [f'**{figure}: "{words}": not judged** ({why})', ""]
                 continue
             if finals is not None:
-                no_final = sorted(
-                    {n for part in parts for n in (part.a, part.b) if not set(runs[n]) <= set(finals.get(n, {}))}
-                )
+                ended = {n for part in parts if part.score in ("final", "gain", "margin") for n in (part.a, part.b)}
+                no_final = sorted(n for n in ended if not set(runs[n]) <= set(finals.get(n, {})))
                 if no_final:
                     lines += [
                         f'**{figure}: "{words}": not judged** (no end-of-training evaluation: {", ".join(no_final)})',

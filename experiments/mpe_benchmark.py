@@ -91,10 +91,10 @@ COMBINATION = None
 # with --tuning, after the recipe: the passive runs that set MH's eta on spread (step 7; seeds 1 2)
 PASSIVE = ("mh_maddpg.py", ("--beta", "0"))
 # --flocking (step 6): spread's recipe against the defaults on the flocking env, the default one and paper.py's preset,
-# if a COST_STEPS run of maddpg.py with it takes at most COST_LIMIT times the defaults' wall time; WORSE is the rule's
-# margin on success (docs/benchmarks.md)
+# if a COST_STEPS run of maddpg.py with it takes at most COST_LIMIT times the defaults' wall time, the two started
+# together (at most TOGETHER_S apart); WORSE is the rule's margin on success (docs/benchmarks.md)
 FLOCKING_ENVS = ("default", "preset")
-COST_STEPS, COST_LIMIT, WORSE = 50_000, 1.5, 0.03
+COST_STEPS, COST_LIMIT, TOGETHER_S, WORSE = 50_000, 1.5, 60, 0.03
 
 
 @dataclass
@@ -358,22 +358,24 @@ def references(args):
     return means
 
 
-def draw(runs, path, title, lines=()):
-    """Save the evaluation-return curves of every run name (IQM over seeds, 95% CI band) and dashed reference lines."""
+def draw(runs, path, title, lines=(), column=1):
+    """Save the evaluation curves (column 1 the return, 2 the success rate) of every run name (IQM over seeds, 95% CI
+    band) and dashed reference lines."""
     import matplotlib.pyplot as plt
     from plot import curves, interval_estimates, iqm_per_step
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for name, seeds in runs.items():
         c = curves({seed: run[0] for seed, run in seeds.items()})  # (evaluations, 3, seeds)
-        points, cis = interval_estimates({name: c[:, 1].T[:, None, :]}, iqm_per_step, 2000)
+        points, cis = interval_estimates({name: c[:, column].T[:, None, :]}, iqm_per_step, 2000)
         (line,) = ax.plot(c[:, 0, 0], points[name], label=f"{name} ({len(seeds)} seeds)")
         ax.fill_between(c[:, 0, 0], cis[name][0], cis[name][1], color=line.get_color(), alpha=0.2)
     for label, value in lines:
         ax.axhline(value, color="grey", linestyle="--", linewidth=1)
         ax.annotate(label, (ax.get_xlim()[0], value), fontsize=7, color="grey", va="bottom")
     ax.set_xlabel("environment steps")
-    ax.set_ylabel("evaluation return, mean over agents (IQM, 95% CI)")
+    what = "return, mean over agents" if column == 1 else "success rate"
+    ax.set_ylabel(f"evaluation {what} (IQM, 95% CI)")
     ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
@@ -441,12 +443,15 @@ def cost_check(args, cost):
             return None, f"cost check: {job.name} not finished ({why})"
         records[job.name.removeprefix("cost_")] = read_record(job_path(args.out, job, "json"))
     walls = {arm: r["wall_time_s"] for arm, r in records.items()}
-    apart = abs(records["recipe"].get("start_time", 0) - records["defaults"].get("start_time", 0))
+    steps = cost[0].command[cost[0].command.index("--total-timesteps") + 1]
+    said = f"cost check (maddpg.py, seed 1, {steps} steps, default environment): defaults {walls['defaults']:.0f} s, "
+    said += f"recipe {walls['recipe']:.0f} s"
+    starts = [r.get("start_time") for r in records.values()]
+    if None in starts or abs(starts[0] - starts[1]) > TOGETHER_S:  # one ran alone, or beside something else
+        apart = "start times unrecorded" if None in starts else f"started {abs(starts[0] - starts[1]):.0f} s apart"
+        return None, f"{said}: not side by side ({apart}); remove both records (logs/cost_*__1.json) and rerun"
     ratio = walls["recipe"] / walls["defaults"]
-    return ratio, (
-        f"cost check (maddpg.py, seed 1, {COST_STEPS} steps, default environment, started {apart:.0f} s apart): "
-        f"defaults {walls['defaults']:.0f} s, recipe {walls['recipe']:.0f} s, ratio {ratio:.2f} (limit {COST_LIMIT})"
-    )
+    return ratio, f"{said}, ratio {ratio:.2f} (limit {COST_LIMIT}; started together)"
 
 
 def flocking_table(runs):
@@ -465,6 +470,9 @@ def flocking_table(runs):
                 continue
             for score in ("final_success", "auc_success"):
                 d, r = finals(arms["defaults"], score), finals(arms["recipe"], score)
+                if np.isnan(d).any() or np.isnan(r).any():  # a log without a success rate: no verdict from it
+                    missing.append(f"{script} {env} {score} (no success rate)")
+                    continue
                 below = int((r < d.mean()).sum())
                 bad = r.mean() < d.mean() - WORSE and below >= 2
                 worse += [f"{script} {env} {score}"] if bad else []
@@ -472,7 +480,7 @@ def flocking_table(runs):
                 cells += [f"{r.mean():.3f}", f"{r.mean() - d.mean():+.3f}", str(below), "yes" if bad else "no"]
                 lines.append(f"| {script}.py | {env} | {score.replace('_', ' ')} | {' | '.join(cells)} |")
     if missing:
-        return lines + [f"\nverdict: not yet (3 seeds of both arms needed: {', '.join(missing)})"]
+        return lines + [f"\nverdict: not yet (3 seeds of both arms with success rates needed: {', '.join(missing)})"]
     said = f"worse on {', '.join(worse)}: the defaults stay" if worse else "worse on none: the recipe becomes the defaults"
     return lines + [f"\nverdict: {said}"]
 
@@ -495,7 +503,8 @@ def plot_flocking(args):
         for env in FLOCKING_ENVS:
             env_runs = {name: seeds for name, seeds in runs.items() if f"_{env}_" in name}
             if env_runs:
-                draw(env_runs, os.path.join(args.figures_dir, f"benchmark_flocking_{env}.png"), f"flocking {env}")
+                path = os.path.join(args.figures_dir, f"benchmark_flocking_{env}.png")
+                draw(env_runs, path, f"flocking {env}: the recipe against the defaults", column=2)
 
 
 PEER_TIME = re.compile(r"^peer_training_s=(\d+)", re.MULTILINE)
@@ -529,7 +538,7 @@ def plot(args):
     from plot import check_commits, probability_of_improvement, verdict
 
     if args.tuning and args.configs is None:  # every finished run of the study, the combination's and passive ones too
-        args.configs = (*FACTORS, *(() if COMBINATION is None else ("combination",)))
+        args.configs = (*FACTORS, *(("combination",) if COMBINATION else ()))
         args.configs += () if RECIPE["spread"] is None else ("mh_passive",)
     runs, commits, scripts, notes = finished(args)
     if notes:
@@ -539,7 +548,11 @@ def plot(args):
     note = check_commits(commits, args.allow_mixed_commits, scripts, prog="mpe_benchmark.py")
     if args.tuning:
         print("## The factor study: maddpg.py on spread, seeds 1-3, final return (256 episodes)\n")
-        print("\n".join(factor_table(runs)))
+        table = factor_table(runs)
+        print("\n".join(table))
+        chosen = table[-1].split(": ", 1)[-1]  # the table's "chosen" line
+        if COMBINATION is not None and set(COMBINATION) != set(chosen.split(", ")) - {"none"}:
+            print(f"\nCOMBINATION ({', '.join(COMBINATION) or 'empty'}) is not the chosen levels ({chosen}): mend one")
         if COMBINATION is not None:
             print("\n" + "\n".join(recipe_rule(runs, COMBINATION)))
         draw(runs, os.path.join(args.figures_dir, "benchmark_tuning.png"), "maddpg.py on spread: one factor at a time")
@@ -601,7 +614,7 @@ def main(args):
     ratio, line = cost_check(args, cost)
     print(line, flush=True)
     if code or ratio is None or ratio > COST_LIMIT:
-        print(f"the flocking runs are not made: {'the recipe costs more than the limit' if code == 0 else 'rerun'}")
+        print(f"the flocking runs are not made: {'the recipe costs more than the limit' if ratio else 'see above'}")
         return code
     return run_all(runs, args.out, args.workers, args.start_within_h)
 

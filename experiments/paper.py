@@ -139,8 +139,9 @@ class Args:
     """where --plot writes the figures"""
     last: int = 5
     """--plot: evaluations averaged for the final performance"""
-    reps: int = 2000
-    """--plot: bootstrap resamples behind every confidence interval"""
+    reps: int | None = None
+    """--plot: bootstrap resamples behind every confidence interval (default: 2,000 by the matrix's rules, 50,000 by
+    the mid-band study's)"""
     rules: Literal["matrix", "mid-band"] = "matrix"
     """--plot: judge the claims by the matrix's rules (docs/results.md) or the mid-band study's (issue 31): "final" the
     end-of-training evaluation, stability relative to the level reached, every CI end's Monte Carlo error over
@@ -168,6 +169,8 @@ def check(args):
         errors.append(f"--workers must be positive, got {args.workers}")
     if args.start_within_h is not None and not args.start_within_h > 0:
         errors.append(f"--start-within-h must be positive, got {args.start_within_h}")
+    if args.reps is None:
+        args.reps = 50_000 if args.rules == "mid-band" else 2000
     if args.last < 0 or args.reps < 1 or args.slurm_timeout_min < 1:
         got = f"{args.last}, {args.reps} and {args.slurm_timeout_min}"
         errors.append(f"--last must be >= 0, --reps and --slurm-timeout-min >= 1, got {got}")

@@ -81,14 +81,21 @@ def test_a_stability_claim_says_how_instability_goes_with_learning():
 
 def test_the_end_of_training_evaluation_is_final_when_given():
     """By their last periodic evaluations A is below B; by their end-of-training evaluations it is above."""
-    runs = {"a": one_evaluation([0.1, 0.1, 0.1]), "b": one_evaluation([0.5, 0.5, 0.5])}
-    finals = {"a": {s: np.array([300, 0.0, 0.9]) for s in (1, 2, 3)}, "b": {s: np.array([300, 0.0, 0.2]) for s in (1, 2, 3)}}
+    runs = {"a": one_evaluation([0.1, 0.2, 0.3]), "b": one_evaluation([0.5, 0.5, 0.5])}
+    finals = {
+        "a": {s: np.array([300, 0.0, 0.8 + s / 100]) for s in (3, 1, 2)},
+        "b": {s: np.array([300, 0.0, 0.2]) for s in (1, 2, 3)},
+    }
     part = claims.Part("final", claims.SUCCESS, "a", "b")
     assert claims.judge_part(runs, part, 1, 200)[1] == "not supported"
     assert claims.judge_part(runs, part, 1, 200, finals)[1] == "supported"
     gain = claims.scores(runs["a"], "gain", claims.SUCCESS, 1, finals["a"])
-    assert np.allclose(gain, 0.9 - 0.1)  # final minus the first evaluation
+    assert np.allclose(gain, [0.81 - 0.1, 0.82 - 0.2, 0.83 - 0.3])  # each run's final minus its own first evaluation
     del finals["b"][2]
+    auc_only = claims.claims_report(
+        {"mh_matd3": runs["a"], "de_matd3": runs["b"]}, ["fig4"], 1, 50, finals=finals | {"de_matd3": {}}
+    )
+    assert '**fig4: "the stability of DE-MATD3 is poor, unlike MH-MATD3": not judged**' not in auc_only  # no final in it
     lines = claims.claims_report(
         {"mh_matd3": runs["a"], "matd3": runs["b"], **{n: runs["b"] for n in claims.FIG4_BASELINES}},
         ["fig4"],
@@ -118,6 +125,11 @@ def test_stability_relative_to_the_level_leaves_out_runs_that_have_not_learned()
     assert claims.judge_part(runs, part, 1, 200)[1] == "not supported"  # absolute: the flat run fluctuates less
     measured, judged = claims.judge_part(runs, part, 1, 200, relative=True)
     assert judged == "not judged" and measured.startswith("flat learned in 0 of 3 runs, learner learned in 3 of 3 runs")
+    falling = {s: r.copy() for s, r in learner.items()}
+    for r in falling.values():
+        r[:, 1] = -np.arange(6.0)  # learns to succeed, while its return falls: no level gained on the return
+    assert np.isnan(claims.relative_instability(falling, claims.RETURN)).all()
+    assert not np.isnan(claims.relative_instability(falling, claims.SUCCESS)).any()
     steady = {s: run(0.5, 0.01) for s in (1, 2, 3)}  # the same level, a tenth of the wobble
     runs["steady"] = steady
     measured, judged = claims.judge_part(
@@ -154,6 +166,11 @@ def test_a_ci_end_within_two_monte_carlo_sds_of_its_threshold_is_fragile():
     assert claims.judge_part(runs, claims.Part("final", claims.SUCCESS, "hi", "lo"), 1, 2000, mc_seeds=20)[1] == "supported"
     gap = claims.fragile_ends(np.full(5, 0.6), np.full(5, 0.5), 2000, 20, (0.1, 0.1), margin=True)
     assert gap == []  # every resample gives the same gap: deterministic, not fragile
+    a, b = np.array([0.3, 0.35, 0.4, 0.45, 0.5]), np.array([0.2, 0.25, 0.3, 0.35, 0.4])  # IQM gap 0.1, noisy
+    low = np.percentile(claims.resampled_iqm_gap(a, b, 2000), 2.5)
+    said = claims.fragile_ends(a, b, 2000, 20, (low, 0.1), margin=True)  # an end put on the threshold: fragile
+    assert said and said[-1].startswith("upper end 0.100 fragile") and said[-1].endswith("of 0.1")
+    assert claims.fragile_ends(a, b, 2000, 20, (low, 0.5), margin=True) == []  # judged against 0.1, not 1/2
 
 
 def test_a_claim_is_fragile_when_a_part_deciding_it_is():

@@ -338,7 +338,7 @@ def test_step_6_calls_the_recipe_worse_below_the_margin_on_two_of_three_seeds():
     assert benchmark.flocking_table(flocking_runs(scores))[-1].endswith("the recipe becomes the defaults")
     scores["matd3_preset_recipe"] = [(0.46, 0.3), (0.46, 0.3), (0.5, 0.3)]  # 0.473: 0.027 below
     assert benchmark.flocking_table(flocking_runs(scores))[-1].endswith("the recipe becomes the defaults")
-    scores["matd3_preset_recipe"] = [(0.3, 0.3), (0.6, 0.3), (0.6, 0.3)]  # 0.5 - 0.0 mean: 1 seed below only
+    scores["matd3_preset_recipe"] = [(0.2, 0.3), (0.51, 0.3), (0.51, 0.3)]  # 0.407, 0.09 below, but 1 seed below only
     assert benchmark.flocking_table(flocking_runs(scores))[-1].endswith("the recipe becomes the defaults")
     scores["matd3_preset_recipe"] = [(0.3, 0.3), (0.4, 0.3), (0.6, 0.3)]  # 0.433, 2 of 3 below
     assert benchmark.flocking_table(flocking_runs(scores))[-1] == (
@@ -349,6 +349,8 @@ def test_step_6_calls_the_recipe_worse_below_the_margin_on_two_of_three_seeds():
         "worse on maddpg default auc_success, matd3 preset final_success"
         in benchmark.flocking_table(flocking_runs(scores))[-1]
     )
+    scores["maddpg_default_recipe"] = [(np.nan, 0.3)] * 3  # a log without a success rate: no verdict, not "none worse"
+    assert "(no success rate)" in benchmark.flocking_table(flocking_runs(scores))[-1]
     del scores["maddpg_default_recipe"]
     assert "not yet" in benchmark.flocking_table(flocking_runs(scores))[-1]
 
@@ -361,15 +363,27 @@ def test_step_6_makes_the_flocking_runs_only_when_the_cost_check_passes(monkeypa
     assert benchmark.cost_check(args, cost)[0] is None
     calls = []
     monkeypatch.setattr(benchmark, "run_all", lambda jobs, *rest: calls.append([j.name for j in jobs]) or 0)
-    for wall, made in ((900.0, False), (700.0, True)):
-        for job, w in zip(cost, (500.0, wall)):
+
+    def finish(walls, starts):
+        for job, w, start in zip(cost, walls, starts):
             fake_run(out, job, [-1.0], None)
             with open(os.path.join(out, "logs", f"{job.name}__1.json")) as f:
                 record = json.load(f)
+            record = {**record, "wall_time_s": w, **({} if start is None else {"start_time": start})}
             with open(os.path.join(out, "logs", f"{job.name}__1.json"), "w") as f:
-                json.dump({**record, "wall_time_s": w}, f)
+                json.dump(record, f)
+
+    for wall, made in ((900.0, False), (700.0, True)):
+        finish((500.0, wall), (1000.0, 1030.0))
         ratio, line = benchmark.cost_check(args, cost)
-        assert ratio == wall / 500.0 and f"ratio {wall / 500.0:.2f} (limit 1.5)" in line
+        assert ratio == wall / 500.0 and f"ratio {wall / 500.0:.2f} (limit 1.5; started together)" in line
         calls.clear()
         assert benchmark.main(args_of("--flocking", "--out", out)) == 0
         assert calls == [["cost_defaults", "cost_recipe"]] + ([[job.name for job in runs]] if made else [])
+    # one of the two run alone (started 10 minutes apart), or a record without its start: no ratio, no flocking runs
+    for starts, said in (((1000.0, 1600.0), "started 600 s apart"), ((1000.0, None), "start times unrecorded")):
+        finish((500.0, 600.0), starts)
+        ratio, line = benchmark.cost_check(args, cost)
+        assert ratio is None and f"not side by side ({said})" in line
+        calls.clear()
+        assert benchmark.main(args_of("--flocking", "--out", out)) == 0 and calls == [["cost_defaults", "cost_recipe"]]
