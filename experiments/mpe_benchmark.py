@@ -507,6 +507,33 @@ def plot_flocking(args):
                 draw(env_runs, path, f"flocking {env}: the recipe against the defaults", column=2)
 
 
+def goal_lines(task_runs, task, refs, reps):
+    """Markdown lines: how far each of our scripts is from step 4's goal on task (docs/benchmarks.md): against the best
+    peer (highest mean final return), met when the 95% CI of P(ours > peer) does not lie below 1/2, "better" when it
+    lies above; on spread also clearly above the nearest-landmark policy (the 95% CI of our IQM above it) and the gap of
+    our IQM to the assignment policy."""
+    from plot import interval_estimates, iqm_and_mean, probability_of_improvement
+
+    peers = {p: finals(task_runs[f"{p}_{task}"]) for p in PEERS if f"{p}_{task}" in task_runs}
+    best = max(peers, key=lambda p: peers[p].mean()) if peers else None
+    lines = []
+    for name in (n for n in ("maddpg", "matd3") if f"{n}_{task}" in task_runs):
+        ours = finals(task_runs[f"{name}_{task}"])
+        said = []
+        if best is not None:
+            _, low, high = probability_of_improvement(ours, peers[best], reps)
+            met = "better: met" if low > 0.5 else "met" if high >= 0.5 else "NOT met"
+            said.append(f"against the best peer ({best}) P [{low:.2f}, {high:.2f}]: {met}")
+        if task == "spread" and {"nearest landmark", "assignment"} <= set(refs):
+            points, cis = interval_estimates({name: ours[:, None]}, iqm_and_mean, reps)
+            iqm, low = points[name][0], cis[name][0][0]
+            above = "clearly above" if low > refs["nearest landmark"] else "NOT clearly above"
+            said.append(f"IQM {iqm:.2f} [CI low {low:.2f}] {above} the nearest landmark ({refs['nearest landmark']:.2f})")
+            said.append(f"{refs['assignment'] - iqm:.2f} below the assignment policy ({refs['assignment']:.2f})")
+        lines.append(f"- {name}: " + "; ".join(said or ["no peer or reference to judge it against yet"]))
+    return lines
+
+
 PEER_TIME = re.compile(r"^peer_training_s=(\d+)", re.MULTILINE)
 
 
@@ -585,6 +612,9 @@ def plot(args):
                 cells.append(f"{point:.2f} [{low:.2f}, {high:.2f}]")
                 said.append(verdict(low, high, min(len(a), len(b))))
             print(f"| {x} | {base} | {cells[0]} | {cells[1]} | {' / '.join(said)} |")
+        goal = goal_lines(task_runs, task, refs.get(task, {}), args.reps)
+        if goal:
+            print("\nThe goal (step 4):\n" + "\n".join(goal))
         lines = [(policy, value) for policy, value in refs.get(task, {}).items()]
         draw(task_runs, os.path.join(args.figures_dir, f"benchmark_{task}.png"), f"mpe2 {task}", lines)
         print()

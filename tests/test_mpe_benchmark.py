@@ -387,3 +387,27 @@ def test_step_6_makes_the_flocking_runs_only_when_the_cost_check_passes(monkeypa
         assert ratio is None and f"not side by side ({said})" in line
         calls.clear()
         assert benchmark.main(args_of("--flocking", "--out", out)) == 0 and calls == [["cost_defaults", "cost_recipe"]]
+
+
+def test_the_goal_says_how_far_each_script_is_from_the_best_peer_and_the_references():
+    """Step 4: met when the CI of P(ours > best peer) does not lie below 1/2 (better above it); on spread the IQM's CI
+    must clear the nearest-landmark policy, and the gap to the assignment policy is reported."""
+    curve = np.array([[10000.0, -20.0, np.nan]])
+    seeds = lambda rs: {s: (curve, r) for s, r in enumerate(rs, 11)}  # noqa: E731
+    runs = {
+        "maddpg_spread": seeds([-12.0, -12.5, -13.0, -12.2, -12.8]),
+        "matd3_spread": seeds([-16.0, -17.0, -16.5, -16.8, -16.2]),
+        "lizhi_maddpg_spread": seeds([-14.0, -14.5, -15.0]),
+        "lizhi_matd3_spread": seeds([-13.0, -12.9, -12.6]),  # the best peer
+    }
+    refs = {"nearest landmark": -16.63, "assignment": -9.38}
+    maddpg, matd3 = benchmark.goal_lines(runs, "spread", refs, 2000)
+    assert maddpg.startswith("- maddpg: against the best peer (lizhi_matd3) P [") and maddpg.count(": met") == 1
+    assert "clearly above the nearest landmark (-16.63)" in maddpg and "NOT" not in maddpg
+    assert matd3.startswith("- matd3: against the best peer (lizhi_matd3) P [0.00, 0.00]: NOT met")
+    assert "NOT clearly above the nearest landmark" in matd3 and "below the assignment policy (-9.38)" in matd3
+    runs["maddpg_spread"] = seeds([-10.0] * 5)
+    assert "better: met" in benchmark.goal_lines(runs, "spread", refs, 2000)[0]
+    assert benchmark.goal_lines({"maddpg_speaker_listener": seeds([-8.0] * 5)}, "speaker_listener", {}, 2000) == [
+        "- maddpg: no peer or reference to judge it against yet"
+    ]
