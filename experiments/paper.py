@@ -367,6 +367,13 @@ def plot_figures(args):
     commits = {name: {seed: commits[name][seed] for seed in seeds} for name, seeds in runs.items()}
     # the claims read every figure's runs, drawn or not: one code behind all of them (each figure's note follows)
     check_commits(commits, args.allow_mixed_commits, scripts, prog="paper.py")
+    ended = None  # --rules mid-band: the tables' final is the end-of-training evaluation, when every run has one
+    if args.rules == "mid-band":
+        finals = load_finals([args.out])
+        complete = all(seed in finals.get(name, {}) for name, seeds in runs.items() for seed in seeds)
+        ended = {name: {seed: finals[name][seed] for seed in seeds} for name, seeds in runs.items()} if complete else None
+        if not complete:
+            print("some runs have no end-of-training evaluation: the tables' final is the mean of the last evaluations\n")
     heads = {figure: next(iter(FIGURES[figure][1])) for figure in args.figures}  # the MH configuration it compares with
     undrawn = [figure for figure, head in heads.items() if head not in runs]  # a figure needs it
     if len(undrawn) == len(heads):
@@ -383,10 +390,12 @@ def plot_figures(args):
         path = os.path.join(args.figures_dir, f"paper_{figure}.png")
         draw(fig_runs, path, title, labels=labels, reps=args.reps)
         print(f"## {title}\n")
-        print("\n".join(final_table(fig_runs, args.last, args.reps)))
+        fig_ended = None if ended is None else {name: ended[name] for name in fig_runs}
+        print("\n".join(final_table(fig_runs, args.last, args.reps, fig_ended)))
         if len(fig_runs) > 1:
-            print("\n" + "\n".join(improvement_table(fig_runs, next(iter(labels)), args.last, args.reps)))
-        print(f"\nfinal = mean of each run's last {args.last} evaluations; {STD_NOTE}; {note}; figure: {path}")
+            print("\n" + "\n".join(improvement_table(fig_runs, next(iter(labels)), args.last, args.reps, ended=fig_ended)))
+        final = "the end-of-training evaluation" if fig_ended else f"mean of each run's last {args.last} evaluations"
+        print(f"\nfinal = {final}; {STD_NOTE}; {note}; figure: {path}")
         if missing:
             print(f"missing: {', '.join(missing)}")
         print()
@@ -396,7 +405,7 @@ def plot_figures(args):
         finals = {
             name: {seed: f for seed, f in seeds.items() if seed in runs.get(name, {})}
             for name, seeds in load_finals([args.out]).items()
-        }
+        }  # the claims' parts check every run has one
         report = claims_report(runs, args.figures, args.last, args.reps, labels, finals, relative=True, mc_seeds=MC_SEEDS)
     else:
         print("## The paper's claims, judged by the rules of docs/results.md\n")

@@ -201,9 +201,18 @@ def final_scores(seeds, last):
     return curves(seeds)[-last:].mean(0).T if last else curves(seeds).mean(0).T
 
 
-def measured(last):
-    """What a table of final_scores(seeds, last) measures, in its header."""
-    return "final" if last else "mean over training of the"
+def measured(last, ended=None):
+    """What a table of final_scores(seeds, last) (or with ended, of the end-of-training evaluations) measures, in its
+    header."""
+    return "end-of-training" if ended is not None else "final" if last else "mean over training of the"
+
+
+def scores_of(runs, last, ended=None):
+    """{name: array (seeds, 3)}: final_scores(seeds, last) of every run name, or with ended ({name: {seed: (step,
+    return, success)}}, load_finals) each run's end-of-training evaluation, in the runs' seed order."""
+    if ended is None:
+        return {name: final_scores(seeds, last) for name, seeds in runs.items()}
+    return {name: np.stack([ended[name][seed] for seed in seeds]) for name, seeds in runs.items()}
 
 
 def iqm_and_mean(scores):
@@ -239,15 +248,15 @@ def interval_estimates(score_dict, statistic, reps):
     return points, cis
 
 
-def final_table(runs, last, reps):
+def final_table(runs, last, reps, ended=None):
     """Markdown lines: per run name, seeds, then for success rate and return: mean +- std [95% CI], IQM [95% CI]; the
-    std is over seeds with numpy's default ddof 0 (STD_NOTE)."""
+    std is over seeds with numpy's default ddof 0 (STD_NOTE); with ended, of the end-of-training evaluations."""
     lines = [
-        f"| algorithm | seeds | {measured(last)} success rate, mean +- std [95% CI] | IQM [95% CI] "
-        f"| {measured(last)} return, mean +- std [95% CI] | IQM [95% CI] |",
+        f"| algorithm | seeds | {measured(last, ended)} success rate, mean +- std [95% CI] | IQM [95% CI] "
+        f"| {measured(last, ended)} return, mean +- std [95% CI] | IQM [95% CI] |",
         "|---|---|---|---|---|---|",
     ]
-    finals = {name: final_scores(seeds, last) for name, seeds in runs.items()}
+    finals = scores_of(runs, last, ended)
     cells = defaultdict(list)
     for col in (SUCCESS, RETURN):
         points, cis = interval_estimates({name: f[:, col : col + 1] for name, f in finals.items()}, iqm_and_mean, reps)
@@ -291,19 +300,21 @@ def verdict(low, high, seeds=MIN_SEEDS):
     return "equal" if low == high == 0.5 else "inconclusive"
 
 
-def improvement_table(runs, of, last, reps, over=False):
+def improvement_table(runs, of, last, reps, over=False, ended=None):
     """Markdown lines: the probability that run name `of` beats each other run name in final success rate and return
     (P(X > Y) over pairs of seeds, ties counting one half), with stratified bootstrap 95% CIs and their verdict; with
     over, the probability that each other run name beats `of` (a study's settings against one reference). A run name
-    whose runs end at another step than `of`'s is not compared (it would set one horizon against another)."""
+    whose runs end at another step than `of`'s is not compared (it would set one horizon against another). With ended,
+    the end-of-training evaluations are the final scores."""
     flag = "--improvement-over" if over else "--improvement-of"
     if of not in runs:
         raise SystemExit(f"plot.py: error: {flag} {of}: no such run name (have: {', '.join(runs)})")
-    finals = {name: final_scores(seeds, last) for name, seeds in runs.items()}
+    finals = scores_of(runs, last, ended)
     head = f"| P(setting > {of}) |" if over else f"| P({of} > baseline) |"
     judged = "the setting is" if over else f"{of} is"
+    said = measured(last, ended)
     lines = [
-        f"{head} {measured(last)} success rate [95% CI] | {measured(last)} return [95% CI] | {judged} (success / return) |",
+        f"{head} {said} success rate [95% CI] | {said} return [95% CI] | {judged} (success / return) |",
         "|---|---|---|---|",
     ]
     for name in finals:

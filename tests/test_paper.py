@@ -666,6 +666,7 @@ def test_paper_plot_judges_the_claims_by_the_mid_band_rules_on_their_final_evalu
     assert "judged by the mid-band study's rules" in printed
     claim = '**fig3: "MH-MADDPG is largely superior to the three ablations throughout training": not judged**'
     assert f"{claim} (no end-of-training evaluation" in printed
+    assert "some runs have no end-of-training evaluation: the tables' final is the mean of the last" in printed
     for k, name in enumerate(names):  # the end-of-training evaluations reverse the order: MH-MADDPG now the best
         for seed in (1, 2, 3):
             with open(tmp_path / "logs" / f"{name}__{seed}.log", "a") as f:
@@ -674,5 +675,7 @@ def test_paper_plot_judges_the_claims_by_the_mid_band_rules_on_their_final_evalu
     paper_main(*argv)
     printed = capsys.readouterr().out
     assert "| MH-MADDPG > no MARL | final, return | P(A > B) = 1.00 [1.00, 1.00] | supported |" in printed
+    assert "end-of-training success rate, mean +- std" in printed and "final = the end-of-training evaluation;" in printed
+    assert "| mh_maddpg | 3 | 0.90 +- 0.00" in printed  # the tables read the end-of-training evaluations too
     paper_main(*argv[:-2])  # the matrix's rules: the mean of the last 5 periodic evaluations, MH-MADDPG the worst
     assert "| MH-MADDPG > no MARL | final, return | P(A > B) = 0.00 [0.00, 0.00] | not supported |" in capsys.readouterr().out
