@@ -127,7 +127,10 @@ def potential_fields(names, args):
     """{name: the potential field's success rate} of names, computed once (about a minute each) into
     OUT/potential_field.json."""
     path = os.path.join(args.out, "potential_field.json")
-    rates = json.load(open(path)) if os.path.isfile(path) else {}
+    rates = {}
+    if os.path.isfile(path):
+        with open(path) as f:
+            rates = json.load(f)
     missing = [name for name in names if name not in rates]
     if missing:
         import flocking_env

@@ -385,31 +385,47 @@ def draw(runs, path, title, lines=(), column=1):
     plt.close(fig)
 
 
+def judged_levels(runs):
+    """{level: (final returns by seed, effect, seeds above the defaults' mean, helps)} of every factor level with
+    finished runs, by the study's rule (docs/benchmarks.md); {} without a finished run of the defaults."""
+    if "maddpg_spread_default" not in runs:
+        return {}
+    base = finals(runs["maddpg_spread_default"]).mean()
+    judged = {}
+    for name, seeds in runs.items():
+        level = name.removeprefix("maddpg_spread_")
+        if level == name or level not in FACTORS:  # the passive runs and the combination are no factor level
+            continue
+        f = finals(seeds)
+        effect, above = f.mean() - base, int((f > base).sum())
+        judged[level] = (f, effect, above, level != "default" and len(f) == 3 and effect >= HELPS and above >= 2)
+    return judged
+
+
+def chosen_levels(runs):
+    """The helping level of largest effect of every factor, in FACTORS' order."""
+    best = {}
+    for level, (_, effect, _, helps) in judged_levels(runs).items():
+        factor = level.rsplit("_", 1)[0]
+        if helps and effect > best.get(factor, ("", -np.inf))[1]:
+            best[factor] = (level, effect)
+    return tuple(level for level in FACTORS if level in {chosen for chosen, _ in best.values()})
+
+
 def factor_table(runs):
     """Markdown lines: every factor level's runs against the defaults' by the study's rule (docs/benchmarks.md)."""
-    default = runs.get("maddpg_spread_default")
-    if default is None:
+    judged = judged_levels(runs)
+    if not judged:
         return ["no finished run of the defaults yet"]
-    base = finals(default).mean()
     lines = [
         "| level | seeds | final return per seed | mean | effect | seeds above the defaults' mean | helps |",
         "|---|---|---|---|---|---|---|",
     ]
-    chosen = {}
-    for name, seeds in runs.items():
-        if not name.startswith("maddpg_spread_") or name == "maddpg_spread_combination":  # no factor level
-            continue
-        level = name.removeprefix("maddpg_spread_")
-        f = finals(seeds)
-        effect, above = f.mean() - base, int((f > base).sum())
-        helps = level != "default" and len(f) == 3 and effect >= HELPS and above >= 2
-        factor = level.rsplit("_", 1)[0]
-        if helps and effect > chosen.get(factor, ("", -np.inf))[1]:
-            chosen[factor] = (level, effect)
+    for level, (f, effect, above, helps) in judged.items():
         cells = " ".join(f"{x:.2f}" for x in f)
         verdict = "-" if level == "default" else ("yes" if helps else "no" if len(f) == 3 else "not yet (3 seeds)")
         lines.append(f"| {level} | {len(f)} | {cells} | {f.mean():.2f} | {effect:+.2f} | {above} | {verdict} |")
-    picked = ", ".join(level for level, _ in chosen.values()) or "none"
+    picked = ", ".join(chosen_levels(runs)) or "none"
     lines.append(f"\nchosen (the helping level of largest effect per factor): {picked}")
     return lines
 
@@ -575,11 +591,11 @@ def plot(args):
     note = check_commits(commits, args.allow_mixed_commits, scripts, prog="mpe_benchmark.py")
     if args.tuning:
         print("## The factor study: maddpg.py on spread, seeds 1-3, final return (256 episodes)\n")
-        table = factor_table(runs)
-        print("\n".join(table))
-        chosen = table[-1].split(": ", 1)[-1]  # the table's "chosen" line
-        if COMBINATION is not None and set(COMBINATION) != set(chosen.split(", ")) - {"none"}:
-            print(f"\nCOMBINATION ({', '.join(COMBINATION) or 'empty'}) is not the chosen levels ({chosen}): mend one")
+        print("\n".join(factor_table(runs)))
+        chosen = chosen_levels(runs)
+        if COMBINATION is not None and set(COMBINATION) != set(chosen):
+            said = f"{', '.join(COMBINATION) or 'empty'}) is not the chosen levels ({', '.join(chosen) or 'none'}"
+            print(f"\nCOMBINATION ({said}): mend one")
         if COMBINATION is not None:
             print("\n" + "\n".join(recipe_rule(runs, COMBINATION)))
         draw(runs, os.path.join(args.figures_dir, "benchmark_tuning.png"), "maddpg.py on spread: one factor at a time")

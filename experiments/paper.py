@@ -367,11 +367,14 @@ def plot_figures(args):
     commits = {name: {seed: commits[name][seed] for seed in seeds} for name, seeds in runs.items()}
     # the claims read every figure's runs, drawn or not: one code behind all of them (each figure's note follows)
     check_commits(commits, args.allow_mixed_commits, scripts, prog="paper.py")
-    ended = None  # --rules mid-band: the tables' final is the end-of-training evaluation, when every run has one
+    ended, finals = None, None  # --rules mid-band: the end-of-training evaluations of the runs kept
     if args.rules == "mid-band":
-        finals = load_finals([args.out])
+        finals = {
+            name: {s: f for s, f in seeds.items() if s in runs.get(name, {})}
+            for name, seeds in load_finals([args.out]).items()
+        }
         complete = all(seed in finals.get(name, {}) for name, seeds in runs.items() for seed in seeds)
-        ended = {name: {seed: finals[name][seed] for seed in seeds} for name, seeds in runs.items()} if complete else None
+        ended = finals if complete else None  # the tables' final, when every run has one (the claims check per part)
         if not complete:
             print("some runs have no end-of-training evaluation: the tables' final is the mean of the last evaluations\n")
     heads = {figure: next(iter(FIGURES[figure][1])) for figure in args.figures}  # the MH configuration it compares with
@@ -402,10 +405,6 @@ def plot_figures(args):
     labels = {figure: FIGURES[figure][1] for figure in args.figures}
     if args.rules == "mid-band":
         print("## The paper's claims, judged by the mid-band study's rules (docs/results.md, issue 31)\n")
-        finals = {
-            name: {seed: f for seed, f in seeds.items() if seed in runs.get(name, {})}
-            for name, seeds in load_finals([args.out]).items()
-        }  # the claims' parts check every run has one
         report = claims_report(runs, args.figures, args.last, args.reps, labels, finals, relative=True, mc_seeds=MC_SEEDS)
     else:
         print("## The paper's claims, judged by the rules of docs/results.md\n")

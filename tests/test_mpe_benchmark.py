@@ -149,27 +149,9 @@ def test_plot_prints_the_tables_and_draws_the_curves(tmp_path, capsys):
         fake_run(out, job, list(-20 + better + rng.normal(size=3)), -15 + better + rng.normal())
     with open(os.path.join(out, "reference.json"), "w") as f:
         json.dump({"simple_spread_v3": {"assignment": {str(s): -8.8 for s in (11, 12, 13)}}, "commit": "abc"}, f)
-    benchmark.main(
-        args_of(
-            "--plot",
-            "--out",
-            out,
-            "--tasks",
-            "spread",
-            "--seeds",
-            "11",
-            "12",
-            "13",
-            "--reps",
-            "500",
-            "--figures-dir",
-            figures,
-            "--configs",
-            "maddpg",
-            "de_maddpg",
-            "lizhi_matd3",
-        )
-    )
+    argv = ["--plot", "--out", out, "--tasks", "spread", "--seeds", "11", "12", "13", "--figures-dir", figures]
+    argv += ["--configs", "maddpg", "de_maddpg", "lizhi_matd3"]
+    benchmark.main(args_of(*argv, "--reps", "500"))
     text = capsys.readouterr().out
     assert "| maddpg_spread | 3 |" in text and "| lizhi_matd3_spread | 3 |" in text
     assert "| reference: assignment | 3 | -8.80 |" in text
@@ -180,27 +162,7 @@ def test_plot_prints_the_tables_and_draws_the_curves(tmp_path, capsys):
     peer_log = os.path.join(out, "logs", "lizhi_matd3_spread__11.log")
     with open(peer_log, "a") as f:
         f.write("peer_training_s=10800 (to step 30000, over every attempt; work lost to a stop not counted)\n")
-    benchmark.plot(
-        args_of(
-            "--plot",
-            "--out",
-            out,
-            "--tasks",
-            "spread",
-            "--seeds",
-            "11",
-            "12",
-            "13",
-            "--reps",
-            "100",
-            "--figures-dir",
-            figures,
-            "--configs",
-            "maddpg",
-            "de_maddpg",
-            "lizhi_matd3",
-        )
-    )
+    benchmark.plot(args_of(*argv, "--reps", "100"))
     assert "| lizhi_matd3_spread | 3 | 66.7 (10.0-180.0) | 3.33 |" in capsys.readouterr().out  # one resumed run: 3 h
 
 
