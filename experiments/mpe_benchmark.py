@@ -86,8 +86,8 @@ FACTORS = {
 }
 # the combination of the levels the factor table chooses (its "chosen" line), written here by hand once every level has
 # its 3 seeds and before the combination runs (--tuning --configs combination: maddpg.py and matd3.py, seeds 1-3);
-# None: not fixed yet
-COMBINATION = None
+# None: not fixed yet. Written 2026-12-18 from the table of the 39 runs (docs/benchmarks.md), before any combination run
+COMBINATION = ("lr_5e-4", "noise_0.3", "tau_0.05", "hidden_128")
 # with --tuning, after the recipe: the passive runs that set MH's eta on spread (step 7; seeds 1 2)
 PASSIVE = ("mh_maddpg.py", ("--beta", "0"))
 # --flocking (step 6): spread's recipe against the defaults on the flocking env, the default one and paper.py's preset,
