@@ -358,27 +358,41 @@ def references(args):
     return means
 
 
-def draw(runs, path, title, lines=(), column=1):
+def draw(runs, path, title, lines=(), column=1, panels=None):
     """Save the evaluation curves (column 1 the return, 2 the success rate) of every run name (IQM over seeds, 95% CI
-    band) and dashed reference lines."""
+    band) and dashed reference lines; with panels ({subtitle: run names}) one small plot per entry, sharing the axes."""
     import matplotlib.pyplot as plt
     from plot import curves, interval_estimates, iqm_per_step
 
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    for name, seeds in runs.items():
-        c = curves({seed: run[0] for seed, run in seeds.items()})  # (evaluations, 3, seeds)
-        points, cis = interval_estimates({name: c[:, column].T[:, None, :]}, iqm_per_step, 2000)
-        (line,) = ax.plot(c[:, 0, 0], points[name], label=f"{name} ({len(seeds)} seeds)")
-        ax.fill_between(c[:, 0, 0], cis[name][0], cis[name][1], color=line.get_color(), alpha=0.2)
-    for label, value in lines:
-        ax.axhline(value, color="grey", linestyle="--", linewidth=1)
-        ax.annotate(label, (ax.get_xlim()[0], value), fontsize=7, color="grey", va="bottom")
-    ax.set_xlabel("environment steps")
+    panels = {title: list(runs)} if panels is None else panels
+    cols = min(len(panels), 4)
+    rows = -(-len(panels) // cols)
+    size = (7, 4.5) if len(panels) == 1 else (3.6 * cols, 2.9 * rows)
+    fig, axes = plt.subplots(rows, cols, figsize=size, sharex=True, sharey=True, squeeze=False)
+    for ax, (subtitle, names) in zip(axes.flat, panels.items()):
+        for name in (n for n in names if n in runs):
+            seeds = runs[name]
+            c = curves({seed: run[0] for seed, run in seeds.items()})  # (evaluations, 3, seeds)
+            points, cis = interval_estimates({name: c[:, column].T[:, None, :]}, iqm_per_step, 2000)
+            (line,) = ax.plot(c[:, 0, 0], points[name], label=f"{name} ({len(seeds)} seeds)")
+            ax.fill_between(c[:, 0, 0], cis[name][0], cis[name][1], color=line.get_color(), alpha=0.2)
+        for label, value in lines:
+            ax.axhline(value, color="grey", linestyle="--", linewidth=1)
+            ax.annotate(label, (ax.get_xlim()[0], value), fontsize=7, color="grey", va="bottom")
+        ax.xaxis.set_major_formatter(lambda x, _: f"{x / 1000:.0f}k")
+        ax.set_title(subtitle, fontsize=10 if len(panels) == 1 else 9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7 if len(panels) == 1 else 6)
+    for ax in axes.flat[len(panels) :]:
+        ax.set_visible(False)
     what = "return, mean over agents" if column == 1 else "success rate"
-    ax.set_ylabel(f"evaluation {what} (IQM, 95% CI)")
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    if len(panels) == 1:
+        axes[0, 0].set_xlabel("environment steps")
+        axes[0, 0].set_ylabel(f"evaluation {what} (IQM, 95% CI)")
+    else:
+        fig.suptitle(title)
+        fig.supxlabel("environment steps")
+        fig.supylabel(f"evaluation {what} (IQM, 95% CI)")
     fig.tight_layout()
     os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -598,7 +612,14 @@ def plot(args):
             print(f"\nCOMBINATION ({said}): mend one")
         if COMBINATION is not None:
             print("\n" + "\n".join(recipe_rule(runs, COMBINATION)))
-        draw(runs, os.path.join(args.figures_dir, "benchmark_tuning.png"), "maddpg.py on spread: one factor at a time")
+        panels = {}  # one per factor (the defaults and its levels), then the combination's runs beside the defaults
+        for level in (level for level in FACTORS if level != "default"):
+            panels.setdefault(level.rsplit("_", 1)[0], ["maddpg_spread_default"]).append(f"maddpg_spread_{level}")
+        panels["combination"] = ["maddpg_spread_default", "maddpg_spread_combination", "matd3_spread_combination"]
+        panels["mh_passive"] = ["mh_maddpg_spread_passive"]
+        panels = {k: v for k, v in panels.items() if any(n in runs and n != "maddpg_spread_default" for n in v)}
+        path = os.path.join(args.figures_dir, "benchmark_tuning.png")
+        draw(runs, path, "maddpg.py on spread: one factor at a time, against the defaults", panels=panels)
     refs = references(args)
     for task in [] if args.tuning else args.tasks:
         task_runs = {name: seeds for name, seeds in runs.items() if name.endswith(f"_{task}")}

@@ -166,6 +166,33 @@ def test_plot_prints_the_tables_and_draws_the_curves(tmp_path, capsys):
     assert "| lizhi_matd3_spread | 3 | 66.7 (10.0-180.0) | 3.33 |" in capsys.readouterr().out  # one resumed run: 3 h
 
 
+def test_the_factor_study_plot_draws_one_panel_per_factor_beside_the_defaults(tmp_path, monkeypatch, capsys):
+    """--tuning --plot: a panel per factor with a finished level (the defaults in each), the combination's beside the
+    defaults once it has a run; no panel for a factor without runs."""
+    out, figures = str(tmp_path / "out"), str(tmp_path / "figures")
+    monkeypatch.setattr(benchmark, "COMBINATION", ("tau_0.05",))
+    args = args_of("--tuning", "--configs", "default", "tau_0.005", "tau_0.05", "hidden_128", "combination")
+    for job in benchmark.make_jobs(args):
+        fake_run(out, job, [-20.0, -18.0], -17.0)
+    drawn, draw = [], benchmark.draw
+
+    def recording(runs, path, title, **kwargs):
+        drawn.append(kwargs["panels"])
+        draw(runs, path, title, **kwargs)
+
+    monkeypatch.setattr(benchmark, "draw", recording)
+    benchmark.main(args_of("--tuning", "--plot", "--out", out, "--figures-dir", figures, "--reps", "100"))
+    capsys.readouterr()
+    assert drawn == [
+        {
+            "tau": ["maddpg_spread_default", "maddpg_spread_tau_0.005", "maddpg_spread_tau_0.05"],
+            "hidden": ["maddpg_spread_default", "maddpg_spread_hidden_128"],
+            "combination": ["maddpg_spread_default", "maddpg_spread_combination", "matd3_spread_combination"],
+        }
+    ]
+    assert os.path.isfile(os.path.join(figures, "benchmark_tuning.png"))
+
+
 def test_the_variants_run_on_spread_and_mh_only_once_eta_is_set(monkeypatch):
     jobs = commands("--configs", "de_maddpg", "seac_maddpg")
     assert {job.name for job in jobs} == {"de_maddpg_spread", "seac_maddpg_spread"} and len(jobs) == 10
