@@ -57,10 +57,13 @@ ETA = {
     "spread": None,
 }
 # flags of our runs per task, fixed by the factor study before any judging run (docs/benchmarks.md); None: not fixed
-# yet, and our judging runs there wait (--dry-run lists them with the defaults)
+# yet, and our judging runs there wait (--dry-run lists them with the defaults). Written 2026-12-18 by the recipe rule
+# (the combination: maddpg.py's mean final return -12.12 against tau_0.05 alone -12.77), before any judging run;
+# speaker-listener is not tuned and gets spread's
+_FLAGS = "--actor-learning-rate 5e-4 --critic-learning-rate 5e-4 --exploration-noise 0.3 --tau 0.05 --hidden-size 128"
 RECIPE = {
-    "spread": None,
-    "speaker_listener": None,
+    "spread": tuple(_FLAGS.split()),
+    "speaker_listener": tuple(_FLAGS.split()),
 }
 # NAME: (the peer's --algorithm, the tasks it runs)
 PEERS = {

@@ -193,6 +193,12 @@ def test_the_factor_study_plot_draws_one_panel_per_factor_beside_the_defaults(tm
     assert os.path.isfile(os.path.join(figures, "benchmark_tuning.png"))
 
 
+def test_the_recipe_written_is_the_combination_the_rule_chose():
+    """RECIPE, written by hand, holds COMBINATION's flags on both tasks (speaker-listener gets spread's)."""
+    assert benchmark.RECIPE["spread"] == benchmark.combined(benchmark.COMBINATION)
+    assert benchmark.RECIPE["speaker_listener"] == benchmark.RECIPE["spread"]
+
+
 def test_the_variants_run_on_spread_and_mh_only_once_eta_is_set(monkeypatch):
     jobs = commands("--configs", "de_maddpg", "seac_maddpg")
     assert {job.name for job in jobs} == {"de_maddpg_spread", "seac_maddpg_spread"} and len(jobs) == 10
