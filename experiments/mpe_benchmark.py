@@ -442,6 +442,13 @@ def factor_table(runs):
         cells = " ".join(f"{x:.2f}" for x in f)
         verdict = "-" if level == "default" else ("yes" if helps else "no" if len(f) == 3 else "not yet (3 seeds)")
         lines.append(f"| {level} | {len(f)} | {cells} | {f.mean():.2f} | {effect:+.2f} | {above} | {verdict} |")
+    df = sum(len(f) - 1 for f, *_ in judged.values())
+    if df:  # the seed noise: a level's seeds' standard deviation pooled over the levels, and an effect's standard error
+        sd = np.sqrt(sum(((f - f.mean()) ** 2).sum() for f, *_ in judged.values()) / df)
+        said = (
+            f"{sd:.2f} (over {len(judged)} levels); an effect's standard error, 3 seeds against 3: {sd * np.sqrt(2 / 3):.2f}"
+        )
+        lines.append(f"\nthe seeds' standard deviation within a level, pooled: {said}")
     picked = ", ".join(chosen_levels(runs)) or "none"
     lines.append(f"\nchosen (the helping level of largest effect per factor): {picked}")
     return lines

@@ -135,6 +135,8 @@ def test_the_factor_rule_needs_half_a_unit_and_two_of_three_seeds():
     assert row["tau_0.05"].endswith("| no |") and row["batch_1024"].endswith("| no |")
     assert row["noise_0.3"].endswith("| not yet (3 seeds) |")
     assert lines[-1].endswith("chosen (the helping level of largest effect per factor): lr_3e-3")
+    # pooled over the 6 levels (17 seeds, 11 degrees of freedom): squared deviations 2 + 0.02 + 0.5 + 42.67 + 0 + 0
+    assert lines[-2].endswith("pooled: 2.03 (over 6 levels); an effect's standard error, 3 seeds against 3: 1.65")
     assert not any("passive" in line for line in lines)
 
 
