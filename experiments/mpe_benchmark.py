@@ -529,11 +529,13 @@ def plot_flocking(args):
     """Print step 6's cost check, its table by the rule and its curves."""
     from plot import check_commits
 
-    cost, _ = flocking_jobs(args)
+    cost, flocking_runs = flocking_jobs(args)
     ratio, line = cost_check(args, cost)
     print(f"## Step 6: spread's recipe ({shlex.join(RECIPE['spread'] or ())}) on the flocking environment\n\n{line}")
     if ratio is not None and ratio > COST_LIMIT:
-        print(f"\nverdict: the recipe costs more than {COST_LIMIT}x the defaults: it stays a per-task recipe")
+        print(f"\nverdict: the recipe costs more than {COST_LIMIT}x the defaults: it stays a per-task recipe, and the "
+              f"{len(flocking_runs)} flocking runs are not made (the defaults stay)")
+        return
     runs, commits, scripts, notes = finished(args)
     if notes:
         print(f"\nleft out: {', '.join(notes)}")

@@ -352,7 +352,7 @@ def test_step_6_calls_the_recipe_worse_below_the_margin_on_two_of_three_seeds():
     assert "not yet" in benchmark.flocking_table(flocking_runs(scores))[-1]
 
 
-def test_step_6_makes_the_flocking_runs_only_when_the_cost_check_passes(monkeypatch, tmp_path):
+def test_step_6_makes_the_flocking_runs_only_when_the_cost_check_passes(monkeypatch, tmp_path, capsys):
     out = str(tmp_path)
     monkeypatch.setitem(benchmark.RECIPE, "spread", ("--updates-per-step", "2"))
     args = args_of("--flocking", "--out", out)
@@ -377,6 +377,11 @@ def test_step_6_makes_the_flocking_runs_only_when_the_cost_check_passes(monkeypa
         calls.clear()
         assert benchmark.main(args_of("--flocking", "--out", out)) == 0
         assert calls == [["cost_defaults", "cost_recipe"]] + ([[job.name for job in runs]] if made else [])
+        capsys.readouterr()
+        benchmark.plot_flocking(args_of("--flocking", "--plot", "--out", out))
+        said = capsys.readouterr().out
+        assert ("the 24 flocking runs are not made (the defaults stay)" in said) != made
+        assert ("left out: 24 not run yet" in said) == made  # runs the rule never makes are not "left"
     # one of the two run alone (started 10 minutes apart), or a record without its start: no ratio, no flocking runs
     for starts, said in (((1000.0, 1600.0), "started 600 s apart"), ((1000.0, None), "start times unrecorded")):
         finish((500.0, 600.0), starts)
@@ -408,3 +413,34 @@ def test_the_goal_says_how_far_each_script_is_from_the_best_peer_and_the_referen
     assert benchmark.goal_lines({"maddpg_speaker_listener": seeds([-8.0] * 5)}, "speaker_listener", {}, 2000) == [
         "- maddpg: no peer or reference to judge it against yet"
     ]
+
+
+def test_the_per_task_command_lines_are_the_recipe_and_the_scripts_take_them():
+    """docs/benchmarks.md's per-task lines (step 6, the cost check failed): the flocking ones are the defaults (the
+    preset's kwargs paper.py's), the MPE ones a task's env-id, continuous actions and RECIPE's flags, word for word;
+    each accepted by its script as paper.py checks a run."""
+    import re
+
+    import paper
+    from runner import Job
+
+    with open(os.path.join(benchmark.ROOT, "docs", "benchmarks.md")) as f:
+        section = f.read().split("## Per-task command lines")[1].split("\n## ")[0]
+    lines = [line for block in re.findall(r"```bash\n(.*?)```", section, re.S) for line in block.splitlines()]
+    seen, jobs = set(), []
+    for line in lines:
+        words = shlex.split(line)
+        assert words[0] == "python" and words[1] in ("maddpg.py", "matd3.py")
+        flags = words[2:]
+        if "--env-id" in flags:
+            task = next(t for t, env in benchmark.TASKS.items() if env == flags[1])
+            assert flags[:4] == ["--env-id", benchmark.TASKS[task], "--env-kwargs", benchmark.CONTINUOUS]
+            assert tuple(flags[4:]) == benchmark.RECIPE[task]
+        else:
+            task = "preset" if flags else "default"
+            assert flags in ([], ["--env-kwargs", paper.PAPER_DIFFICULTY])
+        seen.add((words[1], task))
+        jobs.append(Job(f"{words[1]}_{task}", 1, ("python", os.path.join(benchmark.ROOT, words[1]), *flags), ()))
+    tasks = ("default", "preset", *benchmark.TASKS)
+    assert seen == {(script, task) for script in ("maddpg.py", "matd3.py") for task in tasks} and len(lines) == 8
+    paper.check_commands(jobs)
