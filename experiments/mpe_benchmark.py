@@ -52,9 +52,11 @@ OURS = {
 }
 VARIANTS = ("mh_maddpg", "mh_matd3", "de_maddpg", "seac_maddpg")  # step 7: on spread only, run by naming them in --configs
 COMPARE = (("mh_maddpg", "maddpg"), ("mh_matd3", "matd3"), ("de_maddpg", "maddpg"), ("seac_maddpg", "maddpg"))  # step 7
-# MH's eta per task, by the passive-run rule (docs/benchmarks.md, step 7), fixed before any MH run there; None: not yet
+# MH's eta per task, by the passive-run rule (docs/benchmarks.md, step 7), fixed before any MH run there; None: not yet.
+# Written 2026-12-18, before any MH run on spread: the passive runs' (--tuning --configs mh_passive --seeds 1 2) median
+# mh/median_gap from 150k to 300k steps is 0.05517 (752 values), a tenth of it to two significant digits
 ETA = {
-    "spread": None,
+    "spread": 0.0055,
 }
 # flags of our runs per task, fixed by the factor study before any judging run (docs/benchmarks.md); None: not fixed
 # yet, and our judging runs there wait (--dry-run lists them with the defaults). Written 2026-12-18 by the recipe rule

@@ -204,6 +204,7 @@ def test_the_recipe_written_is_the_combination_the_rule_chose():
 def test_the_variants_run_on_spread_and_mh_only_once_eta_is_set(monkeypatch):
     jobs = commands("--configs", "de_maddpg", "seac_maddpg")
     assert {job.name for job in jobs} == {"de_maddpg_spread", "seac_maddpg_spread"} and len(jobs) == 10
+    monkeypatch.setitem(benchmark.ETA, "spread", None)
     with pytest.raises(SystemExit, match="eta on spread is not calibrated yet"):
         commands("--configs", "mh_maddpg")
     monkeypatch.setitem(benchmark.ETA, "spread", 0.0012)
@@ -444,3 +445,21 @@ def test_the_per_task_command_lines_are_the_recipe_and_the_scripts_take_them():
     tasks = ("default", "preset", *benchmark.TASKS)
     assert seen == {(script, task) for script in ("maddpg.py", "matd3.py") for task in tasks} and len(lines) == 8
     paper.check_commands(jobs)
+
+
+def test_the_eta_written_for_spread_is_a_tenth_of_the_passive_runs_median_gap(monkeypatch, capsys):
+    """Step 7's rule on the committed passive runs (results/benchmark_tuning/runs/*spread_passive*): the median of both
+    runs' mh/median_gap from 150k to 300k steps, as tb_summary.py --window prints it; ETA = a tenth of it, two
+    significant digits."""
+    import sys
+
+    import tb_summary
+
+    runs = os.path.join(benchmark.ROOT, "results", "benchmark_tuning", "runs", "*mh_maddpg_spread_passive*")
+    argv = ["tb_summary.py", runs, "--tags", "mh/median_gap", "--window", "150000", "300000"]
+    monkeypatch.setattr(sys, "argv", argv)
+    tb_summary.main()
+    said = capsys.readouterr().out
+    assert said.startswith("2 runs: ")
+    median = float(said.split("median ")[1].split()[0])
+    assert benchmark.ETA["spread"] == float(f"{median / 10:.2g}") == 0.0055
