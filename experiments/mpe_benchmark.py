@@ -626,12 +626,13 @@ def plot(args):
             print(f"\nCOMBINATION ({said}): mend one")
         if COMBINATION is not None:
             print("\n" + "\n".join(recipe_rule(runs, COMBINATION)))
-        panels = {}  # one per factor (the defaults and its levels), then the combination's runs beside the defaults
+        panels = {}  # one per factor (the defaults and its levels), the combination beside the defaults, the passive
+        # runs beside the combination's maddpg.py (the recipe without the mu_i heads); a panel's first curve is its reference
         for level in (level for level in FACTORS if level != "default"):
             panels.setdefault(level.rsplit("_", 1)[0], ["maddpg_spread_default"]).append(f"maddpg_spread_{level}")
         panels["combination"] = ["maddpg_spread_default", "maddpg_spread_combination", "matd3_spread_combination"]
-        panels["mh_passive"] = ["mh_maddpg_spread_passive"]
-        panels = {k: v for k, v in panels.items() if any(n in runs and n != "maddpg_spread_default" for n in v)}
+        panels["mh_passive"] = ["maddpg_spread_combination", "mh_maddpg_spread_passive"]
+        panels = {k: v for k, v in panels.items() if any(n in runs for n in v[1:])}
         path = os.path.join(args.figures_dir, "benchmark_tuning.png")
         draw(runs, path, "maddpg.py on spread: one factor at a time, against the defaults", panels=panels)
     refs = references(args)

@@ -170,7 +170,8 @@ def test_plot_prints_the_tables_and_draws_the_curves(tmp_path, capsys):
 
 def test_the_factor_study_plot_draws_one_panel_per_factor_beside_the_defaults(tmp_path, monkeypatch, capsys):
     """--tuning --plot: a panel per factor with a finished level (the defaults in each), the combination's beside the
-    defaults once it has a run; no panel for a factor without runs."""
+    defaults once it has a run; no panel for a factor without runs, nor for the passive runs before they ran (their
+    reference, the combination's maddpg.py, alone makes no panel)."""
     out, figures = str(tmp_path / "out"), str(tmp_path / "figures")
     monkeypatch.setattr(benchmark, "COMBINATION", ("tau_0.05",))
     args = args_of("--tuning", "--configs", "default", "tau_0.005", "tau_0.05", "hidden_128", "combination")
