@@ -56,6 +56,19 @@ def to_mpe2(action, agent, world):
     return np.concatenate([force, c], axis=-1)
 
 
+def sample_indices(n, k):
+    """k distinct indices of range(n), each k-subset equally likely, from numpy's global generator: the law of the
+    peer's `np.random.choice(n, size=k, replace=False)` at O(k) instead of its O(n) permutation (the speed patch,
+    experiments/peer_lizhi.py). Draws with replacement and redraws the repeats: whatever the draws, the procedure treats
+    every index alike, so every k-subset is as likely as any other. Where n < 4k, the peer's own call (cheap there)."""
+    if n < 4 * k:
+        return np.random.choice(n, size=k, replace=False)
+    index = np.unique(np.random.randint(0, n, size=k))
+    while len(index) < k:
+        index = np.unique(np.concatenate([index, np.random.randint(0, n, size=k - len(index))]))
+    return index
+
+
 CHECKPOINT = os.environ.get("PEER_CHECKPOINT")
 CHECKPOINT_EVERY = int(os.environ.get("PEER_CHECKPOINT_EVERY", "10000"))
 

@@ -535,8 +535,10 @@ def plot_flocking(args):
     ratio, line = cost_check(args, cost)
     print(f"## Step 6: spread's recipe ({shlex.join(RECIPE['spread'] or ())}) on the flocking environment\n\n{line}")
     if ratio is not None and ratio > COST_LIMIT:
-        print(f"\nverdict: the recipe costs more than {COST_LIMIT}x the defaults: it stays a per-task recipe, and the "
-              f"{len(flocking_runs)} flocking runs are not made (the defaults stay)")
+        print(
+            f"\nverdict: the recipe costs more than {COST_LIMIT}x the defaults: it stays a per-task recipe, and the "
+            f"{len(flocking_runs)} flocking runs are not made (the defaults stay)"
+        )
         return
     runs, commits, scripts, notes = finished(args)
     if notes:

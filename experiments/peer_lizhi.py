@@ -11,7 +11,11 @@ copied into this repository: this script copies its five files from --peer-dir i
   1. make_env.py: experiments/lizhi_make_env.py, the original particle envs' API over mpe2 (its docstring says how
      actions map, what done means, which rewards), as the peer's README asks for an MPE with a `discrete` switch;
   2. MADDPG_MATD3_main.py: `--env_name` and `--seed` flags where it hard-codes env_index = 0 and seed=0 (PATCH below);
-  3. the folders it saves into (model/TASK/, data_train/), which its users create.
+  3. the folders it saves into (model/TASK/, data_train/), which its users create;
+  4. replay_buffer.py, unless --original-sampler: its minibatch draw np.random.choice(current_size, 1024,
+     replace=False), a permutation of the whole buffer (about 5 ms at 300k transitions, three times a step), becomes
+     the shim's sample_indices, the same law (every 1024-subset equally likely, from numpy's same global generator) at
+     O(batch) (SAMPLER_PATCH below): the peer's learning is unchanged in law, not draw for draw.
 Then `python MADDPG_MATD3_main.py --algorithm ALG --env_name TASK --seed S --max_train_steps T` runs there with its
 other defaults (one torch thread with OMP_NUM_THREADS=1, as the runner sets it), its console lines echoed as `peer | `.
 It evaluates itself every 5000 steps (agent 0's summed reward, 3 episodes) and saves its actors then; after it ends,
@@ -21,12 +25,13 @@ agents of each agent's return), printed as our scripts print it (`global_step=..
 being the peer's training speed at that step), and the last one on --final-eval-episodes episodes (`final_eval: ...`),
 so experiments/plot.py and the benchmark's tables read a peer's log as a run of ours.
 
-A 300k-step run of the peer takes about 3 hours here (its replay buffer samples each agent's minibatch with
-np.random.choice(replace=False) over the whole buffer, about 5 ms at 300k transitions, three times a step), longer than
-a sitting: the shim checkpoints the run every --checkpoint-every steps (experiments/lizhi_make_env.py says what it
-saves), and a rerun of the same command (same flags, peer commit and shim) resumes the earlier attempt's last
-checkpoint, bit for bit the run it would have been; anything else starts the work folder afresh. SIGTERM (the
-runner's stop) ends the peer with this script. The checkpoint is removed once the run is whole and scored.
+A 300k-step run of the peer takes about 3 hours here as it is (its minibatch draw, item 4, grows with its buffer), a
+sitting or more; the speed patch takes about 6 ms off each of its three sample() calls a step at 300k transitions
+(benchmark/peer_sampler.py). Runs can outlast a sitting either way: the shim checkpoints the run every
+--checkpoint-every steps (experiments/lizhi_make_env.py says what it saves), and a rerun of the same command (same
+flags, peer commit and shim) resumes the earlier attempt's last checkpoint, bit for bit the run it would have been;
+anything else starts the work folder afresh. SIGTERM (the runner's stop) ends the peer with this script. The
+checkpoint is removed once the run is whole and scored.
 """
 
 import argparse
@@ -64,6 +69,14 @@ PATCH = (
     ("    env_index = 0\n", "    env_index = env_names.index(args.env_name)\n"),
     ("number=1, seed=0)", "number=1, seed=args.seed)"),
 )
+# the speed patch of its replay buffer (left out with --original-sampler): the same law of minibatches, O(batch) a draw
+SAMPLER_PATCH = (
+    ("import numpy as np\n", "import numpy as np\nfrom make_env import sample_indices\n"),
+    (
+        "index = np.random.choice(self.current_size, size=self.batch_size, replace=False)",
+        "index = sample_indices(self.current_size, self.batch_size)",
+    ),
+)
 PEER_LINE = re.compile(r"total_steps:(\d+)")
 MPE_ENV = {"simple_spread": "mpe2.simple_spread_v3", "simple_speaker_listener": "mpe2.simple_speaker_listener_v4"}
 
@@ -85,6 +98,11 @@ def parser():
     p.add_argument("--score-only", action="store_true", help="score the actors of an earlier run in --work-dir, run nothing")
     p.add_argument(
         "--checkpoint-every", type=int, default=10_000, help="steps between the run's checkpoints (a multiple of 5000)"
+    )
+    p.add_argument(
+        "--original-sampler",
+        action="store_true",
+        help="keep the peer's np.random.choice(replace=False) minibatch draw (O(buffer) a draw; default: the speed patch)",
     )
     return p
 
@@ -124,7 +142,7 @@ def attempt_of(args, commit):
     """What a work folder's checkpoint is valid for: the run's flags, the peer's commit, the shim's text."""
     with open(os.path.join(HERE, "lizhi_make_env.py")) as f:
         shim = f.read()
-    keys = ("algorithm", "task", "seed", "total_timesteps", "checkpoint_every")
+    keys = ("algorithm", "task", "seed", "total_timesteps", "checkpoint_every", "original_sampler")
     return {**{k: getattr(args, k) for k in keys}, "peer_commit": commit, "shim": shim}
 
 
@@ -154,15 +172,16 @@ def prepare(args):
     for name in PEER_FILES:
         shutil.copy(os.path.join(args.peer_dir, PEER_FOLDER, name), args.work_dir)
     shutil.copy(os.path.join(HERE, "lizhi_make_env.py"), os.path.join(args.work_dir, "make_env.py"))
-    main_path = os.path.join(args.work_dir, "MADDPG_MATD3_main.py")
-    with open(main_path) as f:
-        text = f.read()
-    for old, new in PATCH:
-        if text.count(old) != 1:
-            raise SystemExit(f"peer_lizhi.py: error: the peer's main file has {text.count(old)} of {old.strip()!r}, not 1")
-        text = text.replace(old, new)
-    with open(main_path, "w") as f:
-        f.write(text)
+    patches = {"MADDPG_MATD3_main.py": PATCH, "replay_buffer.py": () if args.original_sampler else SAMPLER_PATCH}
+    for name, patch in patches.items():
+        with open(os.path.join(args.work_dir, name)) as f:
+            text = f.read()
+        for old, new in patch:
+            if text.count(old) != 1:
+                raise SystemExit(f"peer_lizhi.py: error: the peer's {name} has {text.count(old)} of {old.strip()!r}, not 1")
+            text = text.replace(old, new)
+        with open(os.path.join(args.work_dir, name), "w") as f:
+            f.write(text)
     with open(os.path.join(args.work_dir, "attempt.json"), "w") as f:
         json.dump(attempt, f)
     return 0

@@ -4,6 +4,7 @@ save names, its console line), since the peer's code is not in this repository."
 
 import os
 import re
+import subprocess
 import sys
 import textwrap
 
@@ -14,7 +15,8 @@ import pytest
 import torch
 from plot import EVAL_LINE
 
-# the real peer's Actor (networks.py) and the lines of its main file that the patch replaces, around a stand-in Runner
+# the real peer's Actor (networks.py) and the lines of its main file and replay buffer that the patches replace, around a
+# stand-in Runner
 # with the real one's structure (agent_n with networks and optimizers, a replay buffer of buffer_* arrays, total_steps,
 # noise_std, evaluate_rewards, numpy's and torch's generators used, evaluate_policy first) that trains once an episode,
 # evaluates and saves its actors every 5000 steps as the peer does; STAND_IN_STOP=K:SIGNAL makes it signal itself at
@@ -40,6 +42,26 @@ STAND_IN_NETWORKS = textwrap.dedent(
             return self.max_action * torch.tanh(self.fc3(x))
     """
 )
+STAND_IN_REPLAY_BUFFER = textwrap.dedent(
+    """
+    import numpy as np
+
+
+    class ReplayBuffer:
+        def __init__(self, dims):
+            self.count, self.current_size, self.buffer_size, self.batch_size = 0, 0, 20000, 8
+            self.buffer_obs_n = [np.empty((20000, d)) for d in dims]
+
+        def store_transition(self, obs_n):
+            for stored, obs in zip(self.buffer_obs_n, obs_n):
+                stored[self.count] = obs
+            self.count, self.current_size = self.count + 1, self.current_size + 1
+
+        def sample(self, ):
+            index = np.random.choice(self.current_size, size=self.batch_size, replace=False)
+            return index
+    """
+)
 STAND_IN_MAIN = textwrap.dedent(
     """
     import argparse
@@ -49,6 +71,7 @@ STAND_IN_MAIN = textwrap.dedent(
     import torch
     from make_env import make_env
     from networks import Actor
+    from replay_buffer import ReplayBuffer
 
 
     class Agent:
@@ -63,17 +86,6 @@ STAND_IN_MAIN = textwrap.dedent(
             self.actor_optimizer.zero_grad()
             loss.backward()
             self.actor_optimizer.step()
-
-
-    class ReplayBuffer:
-        def __init__(self, dims):
-            self.count, self.current_size, self.buffer_size = 0, 0, 20000
-            self.buffer_obs_n = [np.empty((20000, d)) for d in dims]
-
-        def store_transition(self, obs_n):
-            for stored, obs in zip(self.buffer_obs_n, obs_n):
-                stored[self.count] = obs
-            self.count, self.current_size = self.count + 1, self.current_size + 1
 
 
     class Runner:
@@ -103,7 +115,7 @@ STAND_IN_MAIN = textwrap.dedent(
                     self.total_steps += 1
                     self.noise_std = max(self.noise_std - 1e-4, 0.05)
                     if self.total_steps % 25 == 0:
-                        index = np.random.choice(self.replay_buffer.current_size, size=8, replace=False)
+                        index = self.replay_buffer.sample()
                         for agent, stored in zip(self.agent_n, self.replay_buffer.buffer_obs_n):
                             agent.train(torch.tensor(stored[index], dtype=torch.float))
                     if self.total_steps % 5000 == 0:
@@ -149,6 +161,7 @@ def stand_in_peer(root):
     folder = os.path.join(root, peer_lizhi.PEER_FOLDER)
     os.makedirs(folder)
     files = {"MADDPG_MATD3_main.py": STAND_IN_MAIN, "networks.py": STAND_IN_NETWORKS}
+    files["replay_buffer.py"] = STAND_IN_REPLAY_BUFFER
     for name in peer_lizhi.PEER_FILES:
         with open(os.path.join(folder, name), "w") as f:
             f.write(files.get(name, ""))
@@ -193,6 +206,40 @@ def test_the_shim_refuses_discrete_actions_and_unknown_tasks():
         lizhi_make_env.make_env("simple_tag")
 
 
+@pytest.mark.parametrize("n, k", [(8, 2), (12, 3)])
+def test_the_speed_patchs_sampler_draws_every_subset_alike(n, k):
+    """sample_indices(n, k) (n >= 4k: its own path, not np.random.choice's) has np.random.choice(replace=False)'s law:
+    k distinct indices, each of the C(n, k) subsets equally likely (a chi-square test over 400 draws per subset)."""
+    from itertools import combinations
+
+    from scipy.stats import chisquare
+
+    np.random.seed(0)
+    subsets = {s: 0 for s in combinations(range(n), k)}
+    for _ in range(400 * len(subsets)):
+        index = lizhi_make_env.sample_indices(n, k)
+        subsets[tuple(sorted(index.tolist()))] += 1  # a KeyError if an index repeats or lies outside range(n)
+    assert chisquare(list(subsets.values())).pvalue > 1e-3
+
+
+def test_the_speed_patchs_sampler_gives_distinct_indices_in_range_and_is_seeded():
+    for n, k in [(1025, 1024), (4096, 1024), (300_000, 1024)]:
+        index = lizhi_make_env.sample_indices(n, k)
+        assert len(np.unique(index)) == k and 0 <= index.min() and index.max() < n
+    draws = []
+    for _ in range(2):
+        np.random.seed(3)
+        draws.append(lizhi_make_env.sample_indices(300_000, 1024))
+    assert np.array_equal(*draws)  # numpy's global generator, which the peer seeds and the checkpoint keeps
+
+
+def test_the_sampler_benchmark_refuses_a_missing_peer_in_one_line(tmp_path):
+    script = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmark", "peer_sampler.py")
+    out = subprocess.run([sys.executable, script, "--peer-dir", str(tmp_path)], capture_output=True, text=True)
+    assert out.returncode == 2 and out.stdout == ""
+    assert out.stderr.splitlines()[-1].startswith("peer_sampler.py: error: --peer-dir") and "git clone" in out.stderr
+
+
 def test_the_patch_changes_only_the_task_and_the_seed(tmp_path):
     peer = stand_in_peer(str(tmp_path / "peer"))
     args = peer_lizhi.parser().parse_args(
@@ -206,6 +253,16 @@ def test_the_patch_changes_only_the_task_and_the_seed(tmp_path):
     for old, new in peer_lizhi.PATCH:
         patched = patched.replace(new, old)
     assert patched == STAND_IN_MAIN  # undoing the patch gives the peer's file back
+    with open(os.path.join(args.work_dir, "replay_buffer.py")) as f:
+        patched = f.read()
+    assert "np.random.choice" not in patched and "sample_indices(self.current_size, self.batch_size)" in patched
+    for old, new in peer_lizhi.SAMPLER_PATCH:
+        patched = patched.replace(new, old)
+    assert patched == STAND_IN_REPLAY_BUFFER
+    args.original_sampler, args.work_dir = True, str(tmp_path / "work_original")
+    peer_lizhi.prepare(args)
+    with open(os.path.join(args.work_dir, "replay_buffer.py")) as f:
+        assert f.read() == STAND_IN_REPLAY_BUFFER
     assert os.path.isdir(os.path.join(args.work_dir, "model", "simple_spread"))
     with open(os.path.join(args.work_dir, "make_env.py")) as f, open(lizhi_make_env.__file__) as g:
         assert f.read() == g.read()
