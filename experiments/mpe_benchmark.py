@@ -347,9 +347,10 @@ def final_rows(runs, reps):
     return rows
 
 
-def references(args):
-    """{task: {policy: mean over our seeds of its score}} from OUT/reference.json (experiments/mpe_reference.py)."""
-    path = os.path.join(args.out, "reference.json")
+def references(args, name="reference.json"):
+    """{task: {policy: mean over our seeds of its score}} from OUT/name (experiments/mpe_reference.py): reference.json
+    on the final evaluation's 256 episodes, reference_periodic.json on the periodic evaluations' 32 (the curves')."""
+    path = os.path.join(args.out, name)
     if not os.path.isfile(path):
         return {}
     with open(path) as f:
@@ -669,7 +670,8 @@ def plot(args):
         goal = goal_lines(task_runs, task, refs.get(task, {}), args.reps)
         if goal:
             print("\nThe goal (step 4):\n" + "\n".join(goal))
-        lines = [(policy, value) for policy, value in refs.get(task, {}).items()]
+        periodic = references(args, "reference_periodic.json").get(task)  # the curves' episodes, else the final's
+        lines = [(f"{p} (on these 32 episodes)", v) for p, v in periodic.items()] if periodic else refs.get(task, {}).items()
         draw(task_runs, os.path.join(args.figures_dir, f"benchmark_{task}.png"), f"mpe2 {task}", lines)
         print()
     print(f"\n{note}; {args.reps} bootstrap resamples\n\n## Cost\n")

@@ -168,6 +168,27 @@ def test_plot_prints_the_tables_and_draws_the_curves(tmp_path, capsys):
     assert "| lizhi_matd3_spread | 3 | 66.7 (10.0-180.0) | 3.33 |" in capsys.readouterr().out  # one resumed run: 3 h
 
 
+def test_the_curves_reference_lines_are_scored_on_the_curves_episodes(tmp_path, monkeypatch, capsys):
+    """The table's reference rows are the 256-episode scores (reference.json), the figure's lines the 32-episode ones
+    of the periodic evaluations (reference_periodic.json) where that file is there, else the 256-episode ones."""
+    out = str(tmp_path / "out")
+    args = args_of("--out", out, "--tasks", "spread", "--configs", "maddpg", "--seeds", "11", "12", "13")
+    for job in benchmark.make_jobs(args):
+        fake_run(out, job, [-20.0, -19.0, -18.0], -15.0)
+    for name, value in (("reference.json", -8.8), ("reference_periodic.json", -10.5)):
+        with open(os.path.join(out, name), "w") as f:
+            json.dump({"simple_spread_v3": {"assignment": {str(s): value for s in (11, 12, 13)}}}, f)
+    drawn = []
+    monkeypatch.setattr(benchmark, "draw", lambda runs, path, title, lines=(), **kw: drawn.append(list(lines)))
+    argv = ["--plot", "--out", out, "--tasks", "spread", "--seeds", "11", "12", "13", "--configs", "maddpg"]
+    benchmark.main(args_of(*argv, "--reps", "200"))
+    assert "| reference: assignment | 3 | -8.80 |" in capsys.readouterr().out
+    assert drawn == [[("assignment (on these 32 episodes)", -10.5)]]
+    os.remove(os.path.join(out, "reference_periodic.json"))
+    benchmark.main(args_of(*argv, "--reps", "200"))
+    assert drawn[-1] == [("assignment", -8.8)]
+
+
 def test_the_factor_study_plot_draws_one_panel_per_factor_beside_the_defaults(tmp_path, monkeypatch, capsys):
     """--tuning --plot: a panel per factor with a finished level (the defaults in each), the combination's beside the
     defaults once it has a run; no panel for a factor without runs, nor for the passive runs before they ran (their
