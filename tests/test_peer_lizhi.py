@@ -240,6 +240,18 @@ def test_the_sampler_benchmark_refuses_a_missing_peer_in_one_line(tmp_path):
     assert out.stderr.splitlines()[-1].startswith("peer_sampler.py: error: --peer-dir") and "git clone" in out.stderr
 
 
+def test_the_sampler_benchmark_reads_the_peers_defaults_and_sums_a_runs_hours():
+    import importlib.util
+
+    path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmark", "peer_sampler.py")
+    spec = importlib.util.spec_from_file_location("peer_sampler", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    assert bench.peer_defaults(STAND_IN_MAIN) == {"max_train_steps": 1_000_000, "algorithm": "MATD3"}
+    # 100 steps at 1 s, 100 from 1 s rising by 10 ms a step, 100 at 2 s: 100 + 149.5 + 200 seconds
+    assert bench.run_hours([100, 200], [1000.0, 2000.0], total=300) == pytest.approx(449.5 / 3600)
+
+
 def test_the_patch_changes_only_the_task_and_the_seed(tmp_path):
     peer = stand_in_peer(str(tmp_path / "peer"))
     args = peer_lizhi.parser().parse_args(
