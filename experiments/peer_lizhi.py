@@ -27,11 +27,11 @@ so experiments/plot.py and the benchmark's tables read a peer's log as a run of 
 
 A 300k-step run of the peer takes about 3 hours here as it is (its minibatch draw, item 4, grows with its buffer), a
 sitting or more; the speed patch takes about 5-6 ms off each of its three sample() calls a step at 300k transitions,
-about 2.3-2.5 hours a run (estimated from benchmark/peer_sampler.py's timings of its updates). Runs can outlast a sitting either way: the shim checkpoints the run every
---checkpoint-every steps (experiments/lizhi_make_env.py says what it saves), and a rerun of the same command (same
-flags, peer commit and shim) resumes the earlier attempt's last checkpoint, bit for bit the run it would have been;
-anything else starts the work folder afresh. SIGTERM (the runner's stop) ends the peer with this script. The
-checkpoint is removed once the run is whole and scored.
+about 2.3-2.5 hours a run (estimated from benchmark/peer_sampler.py's timings of its updates). Runs can outlast a
+sitting either way: the shim checkpoints the run every --checkpoint-every steps (experiments/lizhi_make_env.py says
+what it saves), and a rerun of the same command (same flags, peer commit and shim) resumes the earlier attempt's last
+checkpoint, bit for bit the run it would have been; anything else starts the work folder afresh. SIGTERM (the
+runner's stop) ends the peer with this script. The checkpoint is removed once the run is whole and scored.
 """
 
 import argparse
