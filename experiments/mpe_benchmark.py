@@ -557,9 +557,9 @@ def plot_flocking(args):
 def goal_lines(task_runs, task, refs, reps):
     """Markdown lines: how far each of our scripts is from step 4's goal on task (docs/benchmarks.md): against the best
     peer (highest mean final return), met when the 95% CI of P(ours > peer) does not lie below 1/2, "better" when it
-    lies above; on spread also clearly above the nearest-landmark policy (the 95% CI of our IQM above it) and the gap of
-    our IQM to the assignment policy."""
-    from plot import interval_estimates, iqm_and_mean, probability_of_improvement
+    lies above, not judged with fewer than MIN_SEEDS runs a side; on spread also clearly above the nearest-landmark
+    policy (the 95% CI of our IQM above it) and the gap of our IQM to the assignment policy."""
+    from plot import MIN_SEEDS, interval_estimates, iqm_and_mean, probability_of_improvement
 
     peers = {p: finals(task_runs[f"{p}_{task}"]) for p in PEERS if f"{p}_{task}" in task_runs}
     best = max(peers, key=lambda p: peers[p].mean()) if peers else None
@@ -567,7 +567,10 @@ def goal_lines(task_runs, task, refs, reps):
     for name in (n for n in ("maddpg", "matd3") if f"{n}_{task}" in task_runs):
         ours = finals(task_runs[f"{name}_{task}"])
         said = []
-        if best is not None:
+        if best is not None and min(len(ours), len(peers[best])) < MIN_SEEDS:
+            few = f"{len(ours)} and {len(peers[best])} seeds, {MIN_SEEDS} a side needed"
+            said.append(f"against the best peer so far ({best}): not judged ({few})")
+        elif best is not None:
             _, low, high = probability_of_improvement(ours, peers[best], reps)
             met = "better: met" if low > 0.5 else "met" if high >= 0.5 else "NOT met"
             said.append(f"against the best peer ({best}) P [{low:.2f}, {high:.2f}]: {met}")

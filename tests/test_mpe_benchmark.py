@@ -436,6 +436,11 @@ def test_the_goal_says_how_far_each_script_is_from_the_best_peer_and_the_referen
     assert benchmark.goal_lines({"maddpg_speaker_listener": seeds([-8.0] * 5)}, "speaker_listener", {}, 2000) == [
         "- maddpg: no peer or reference to judge it against yet"
     ]
+    # one or two peer seeds: the goal is not judged, whatever P says (here it would say "better: met")
+    for few in ([-20.9], [-20.9, -21.0]):
+        runs["lizhi_matd3_spread"] = runs["lizhi_maddpg_spread"] = seeds(few)
+        maddpg = benchmark.goal_lines(runs, "spread", refs, 2000)[0]
+        assert "met" not in maddpg and f"not judged (5 and {len(few)} seeds, 3 a side needed)" in maddpg
 
 
 def test_the_per_task_command_lines_are_the_recipe_and_the_scripts_take_them():
