@@ -38,7 +38,6 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from rliable import library as rly  # noqa: E402
-from rliable import metrics  # noqa: E402
 
 EVAL_LINE = re.compile(r"global_step=(\d+), SPS=\d+, eval_return=([^,\s]+), eval_success_rate=(\S+)")
 COMMIT_LINE = re.compile(r"^# git commit (\S+)$", re.MULTILINE)
@@ -215,11 +214,6 @@ def scores_of(runs, last, ended=None):
     return {name: np.stack([ended[name][seed] for seed in seeds]) for name, seeds in runs.items()}
 
 
-def iqm_and_mean(scores):
-    """rliable's IQM and mean of a (runs, tasks) score matrix."""
-    return np.array([metrics.aggregate_iqm(scores), metrics.aggregate_mean(scores)])
-
-
 def iqm_per_step(scores):
     """rliable's aggregate_iqm at every evaluation of a (runs, tasks, evaluations) score array, vectorized over the
     evaluations: the same 25% trimmed mean over runs and tasks (scipy.stats.trim_mean's cut), in numpy, because a
@@ -227,6 +221,19 @@ def iqm_per_step(scores):
     flat = np.sort(scores.reshape(-1, scores.shape[-1]), axis=0)  # (runs * tasks, evaluations)
     cut = int(0.25 * len(flat))
     return flat[cut : len(flat) - cut].mean(0)
+
+
+def iqm_and_mean(scores):
+    """rliable's IQM and mean (aggregate_iqm, aggregate_mean) of a (runs, tasks) score matrix, in numpy for the same
+    reason as iqm_per_step: rliable's scipy call takes milliseconds, and a table's CIs make 50,000 of them per row."""
+    return np.array([iqm_per_step(scores[..., None])[0], scores.mean()])
+
+
+def improvement(x, y):
+    """rliable's metrics.probability_of_improvement of two (runs, tasks) score matrices, in numpy: per task the share
+    of the pairs (x_i, y_j) with x_i > y_j, a tie counting one half (scipy's Mann-Whitney U over the number of pairs),
+    averaged over the tasks. rliable makes a scipy call of milliseconds per resample: one CI at 50,000 took minutes."""
+    return np.mean((x[:, None] > y[None]) + 0.5 * (x[:, None] == y[None]))
 
 
 def interval_estimates(score_dict, statistic, reps):
@@ -282,7 +289,7 @@ def probability_of_improvement(a, b, reps):
     evaluations in another order have means that differ in the last bit (0.958 and 0.9579999999999999), and unrounded
     their tie would count as a win for one of them."""
     a, b = np.round(a, 9), np.round(b, 9)  # the logs give 2 decimals, so rounding merges only float noise
-    points, cis = interval_estimates({"pair": (a[:, None], b[:, None])}, metrics.probability_of_improvement, reps)
+    points, cis = interval_estimates({"pair": (a[:, None], b[:, None])}, improvement, reps)
     return points["pair"], cis["pair"][0, 0], cis["pair"][1, 0]
 
 

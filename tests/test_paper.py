@@ -190,6 +190,23 @@ def test_rliable_statistics_agree_with_a_hand_computation():
     assert iqm_per_step(curve) == pytest.approx([metrics.aggregate_iqm(curve[..., t]) for t in range(7)])
 
 
+@pytest.mark.parametrize("shape_x, shape_y", [((5, 1), (3, 1)), ((4, 3), (6, 3)), ((1, 1), (1, 1)), ((7, 2), (7, 2))])
+def test_numpy_statistics_equal_rliables_ties_and_many_tasks_included(shape_x, shape_y):
+    """plot.improvement and plot.iqm_and_mean replace rliable's scipy calls inside the bootstrap: they must give
+    rliable's value on every input (a tie counting one half, not as a win or a loss; tasks averaged), and so the same
+    CI from the same resamples."""
+    rng = np.random.default_rng(sum(shape_x + shape_y))
+    x, y = rng.integers(0, 4, shape_x).astype(float), rng.integers(0, 4, shape_y).astype(float)  # many ties
+    assert plot.improvement(x, y) == pytest.approx(metrics.probability_of_improvement(x, y), abs=1e-12)
+    for scores in (x, y, rng.random(shape_x)):
+        rliables = [metrics.aggregate_iqm(scores), metrics.aggregate_mean(scores)]
+        assert iqm_and_mean(scores) == pytest.approx(rliables, abs=1e-12)
+    if shape_x[1] == 1:
+        a, b = x[:, 0], y[:, 0]
+        _, cis = interval_estimates({"pair": (x, y)}, metrics.probability_of_improvement, 300)
+        assert probability_of_improvement(a, b, 300)[1:] == pytest.approx(tuple(cis["pair"][:, 0]), abs=1e-12)
+
+
 def write_log(folder, name, seed, commit, success, returns):
     """A log as run.py writes it, with one evaluation line per value of success and returns."""
     os.makedirs(os.path.join(folder, "logs"), exist_ok=True)
