@@ -187,14 +187,20 @@ def test_main_refuses_a_huge_team_at_once(script, tmp_path):
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
-def test_a_file_in_the_way_of_an_output_folder_stops_the_run_before_it_trains(script, tmp_path):
+def test_a_file_in_the_way_of_an_output_folder_stops_the_run_before_it_trains(script, tmp_path, monkeypatch):
     argv = [*SHORT, "--total-timesteps", "3000", "--eval-frequency", "1000"]  # a late check: 800 updates first
+    steps, adam_step = [], torch.optim.Adam.step  # every script's optimizers are Adam: count their steps
+
+    def counted(self, *args, **kwargs):
+        steps.append(1)
+        return adam_step(self, *args, **kwargs)
+
+    monkeypatch.setattr(torch.optim.Adam, "step", counted)
     for folder, flags in (("videos", ["--capture-video"]), ("runs", [])):
         (tmp_path / folder).write_text("a file, not a folder")
-        start = time.process_time()
         line = one_line_exit(run_main(script, [*argv, *flags], tmp_path))
         assert re.fullmatch(rf"{script}: error: cannot create {folder}/[^ ]+ \(Not a directory\)", line), line
-        assert time.process_time() - start < 2  # no step trained
+        assert steps == [], f"{len(steps)} optimizer steps before the check"  # no step trained
         (tmp_path / folder).unlink()
 
 
