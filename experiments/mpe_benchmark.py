@@ -52,6 +52,12 @@ OURS = {
 }
 VARIANTS = ("mh_maddpg", "mh_matd3", "de_maddpg", "seac_maddpg")  # step 7: on spread only, run by naming them in --configs
 COMPARE = (("mh_maddpg", "maddpg"), ("mh_matd3", "matd3"), ("de_maddpg", "maddpg"), ("seac_maddpg", "maddpg"))  # step 7
+# --plot: the variants' figure, benchmark_TASK_variants.png, one panel each: {subtitle: configurations, the base first}
+VARIANT_PANELS = {
+    "mutual help on MADDPG": ("maddpg", "mh_maddpg"),
+    "mutual help on MATD3": ("matd3", "mh_matd3"),
+    "DE and SEAC on MADDPG": ("maddpg", "de_maddpg", "seac_maddpg"),
+}
 # MH's eta per task, by the passive-run rule (docs/benchmarks.md, step 7), fixed before any MH run there; None: not yet.
 # Written 2026-12-18, before any MH run on spread: the passive runs' (--tuning --configs mh_passive --seeds 1 2) median
 # mh/median_gap from 150k to 300k steps is 0.05517 (752 values), a tenth of it to two significant digits
@@ -111,8 +117,9 @@ class Args:
     maddpg.py and matd3.py with and without it on the flocking env (default and paper-difficulty), seeds 1-3"""
     configs: tuple[str, ...] | None = None
     """run only these configurations (OURS, PEERS, or with --tuning FACTORS, combination and mh_passive), e.g. maddpg
-    matd3 (default: maddpg, matd3 and the peers; --tuning: every factor); the variants (mh_maddpg mh_matd3 de_maddpg
-    seac_maddpg) run on spread when named, MH once ETA has its value; combination once COMBINATION is written"""
+    matd3 (default: maddpg, matd3 and the peers; --plot: those and the variants; --tuning: every factor); the variants
+    (mh_maddpg mh_matd3 de_maddpg seac_maddpg) run on spread when named, MH once ETA has its value; combination once
+    COMBINATION is written"""
     tasks: tuple[str, ...] = tuple(TASKS)
     """the tasks: spread, speaker_listener (--tuning: spread only)"""
     seeds: tuple[int, ...] | None = None
@@ -614,6 +621,8 @@ def plot(args):
     """Print the tables of the finished runs and draw the figures."""
     from plot import check_commits, probability_of_improvement, verdict
 
+    if not args.tuning and not args.flocking and args.configs is None:  # every finished run: ours, the peers, the variants
+        args.configs = ("maddpg", "matd3", *PEERS, *VARIANTS)
     if args.tuning and args.configs is None:  # every finished run of the study, the combination's and passive ones too
         args.configs = (*FACTORS, *(("combination",) if COMBINATION else ()))
         args.configs += () if RECIPE["spread"] is None else ("mh_passive",)
@@ -675,7 +684,13 @@ def plot(args):
             print("\nThe goal (step 4):\n" + "\n".join(goal))
         periodic = references(args, "reference_periodic.json").get(task)  # the curves' episodes, else the final's
         lines = [(f"{p} (on these 32 episodes)", v) for p, v in periodic.items()] if periodic else refs.get(task, {}).items()
-        draw(task_runs, os.path.join(args.figures_dir, f"benchmark_{task}.png"), f"mpe2 {task}", lines)
+        main_runs = {name: seeds for name, seeds in task_runs.items() if name.removesuffix(f"_{task}") not in VARIANTS}
+        draw(main_runs, os.path.join(args.figures_dir, f"benchmark_{task}.png"), f"mpe2 {task}", lines)
+        if len(main_runs) < len(task_runs):  # the variants beside the scripts they change, in a figure of their own
+            panels = {title: [f"{n}_{task}" for n in names] for title, names in VARIANT_PANELS.items()}
+            panels = {k: v for k, v in panels.items() if any(n in task_runs for n in v[1:])}
+            path = os.path.join(args.figures_dir, f"benchmark_{task}_variants.png")
+            draw(task_runs, path, f"mpe2 {task}: the variants beside the scripts they change", lines, panels=panels)
         print()
     print(f"\n{note}; {args.reps} bootstrap resamples\n\n## Cost\n")
     print("\n".join(cost(runs, args)))

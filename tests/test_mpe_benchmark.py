@@ -160,6 +160,7 @@ def test_plot_prints_the_tables_and_draws_the_curves(tmp_path, capsys):
     assert "| maddpg | lizhi_matd3 | 1.00 [1.00, 1.00] | better |" in text
     assert "| de_maddpg | maddpg | 0.00 [0.00, 0.00] | 0.00 [0.00, 0.00] | worse / worse |" in text
     assert os.path.isfile(os.path.join(figures, "benchmark_spread.png"))
+    assert os.path.isfile(os.path.join(figures, "benchmark_spread_variants.png"))  # de_maddpg beside maddpg.py
     assert "9 finished runs, 1.50 run-hours" in text
     peer_log = os.path.join(out, "logs", "lizhi_matd3_spread__11.log")
     with open(peer_log, "a") as f:
@@ -187,6 +188,24 @@ def test_the_curves_reference_lines_are_scored_on_the_curves_episodes(tmp_path, 
     os.remove(os.path.join(out, "reference_periodic.json"))
     benchmark.main(args_of(*argv, "--reps", "200"))
     assert drawn[-1] == [("assignment", -8.8)]
+
+
+def test_plot_draws_the_variants_beside_their_scripts_and_tabulates_them_by_default(tmp_path, monkeypatch, capsys):
+    """The variants get a figure of their own (a panel per script they change, that script's curve in it too); the
+    main figure keeps ours and the peers; --plot without --configs takes the variants too."""
+    out = str(tmp_path / "out")
+    args = args_of("--out", out, "--tasks", "spread", "--configs", "maddpg", "matd3", "mh_maddpg", "--seeds", "11", "12", "13")
+    for job in benchmark.make_jobs(args):
+        fake_run(out, job, [-20.0, -19.0, -18.0], -15.0)
+    drawn = {}
+    monkeypatch.setattr(benchmark, "draw", lambda runs, path, title, lines=(), **kw: drawn.update({path: (runs, kw)}))
+    argv = ["--plot", "--out", out, "--tasks", "spread", "--seeds", "11", "12", "13", "--figures-dir", "f", "--reps", "100"]
+    benchmark.main(args_of(*argv))
+    assert "| mh_maddpg | maddpg | 0.50 [" in capsys.readouterr().out
+    assert sorted(drawn["f/benchmark_spread.png"][0]) == ["maddpg_spread", "matd3_spread"]
+    # a panel only where a variant has runs (none of mh_matd3, de_maddpg or seac_maddpg here)
+    panels = drawn["f/benchmark_spread_variants.png"][1]["panels"]
+    assert panels == {"mutual help on MADDPG": ["maddpg_spread", "mh_maddpg_spread"]}
 
 
 def test_the_factor_study_plot_draws_one_panel_per_factor_beside_the_defaults(tmp_path, monkeypatch, capsys):
