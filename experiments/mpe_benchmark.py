@@ -660,13 +660,14 @@ def plot(args):
         print("|---|---|---|---|---|---|\n" + "\n".join(final_rows(task_runs, args.reps)))
         for policy, value in refs.get(task, {}).items():
             print(f"| reference: {policy} | {len(args.seeds or range(5))} | {value:.2f} | | | |")
-        print("\n| ours | peer | P(ours > peer) [95% CI] | ours is |\n|---|---|---|---|")
-        for name in (n for n in OURS if f"{n}_{task}" in task_runs):
-            for peer in (p for p in PEERS if f"{p}_{task}" in task_runs):
-                a, b = finals(task_runs[f"{name}_{task}"]), finals(task_runs[f"{peer}_{task}"])
-                point, low, high = probability_of_improvement(a, b, args.reps)
-                said = verdict(low, high, min(len(a), len(b)))
-                print(f"| {name} | {peer} | {point:.2f} [{low:.2f}, {high:.2f}] | {said} |")
+        against = [(n, p) for n in OURS for p in PEERS if f"{n}_{task}" in task_runs and f"{p}_{task}" in task_runs]
+        if against:
+            print("\n| ours | peer | P(ours > peer) [95% CI] | ours is |\n|---|---|---|---|")
+        for name, peer in against:
+            a, b = finals(task_runs[f"{name}_{task}"]), finals(task_runs[f"{peer}_{task}"])
+            point, low, high = probability_of_improvement(a, b, args.reps)
+            said = verdict(low, high, min(len(a), len(b)))
+            print(f"| {name} | {peer} | {point:.2f} [{low:.2f}, {high:.2f}] | {said} |")
         pairs = [(x, base) for x, base in COMPARE if f"{x}_{task}" in task_runs and f"{base}_{task}" in task_runs]
         if pairs:
             print("\n| X | Y | P(X > Y), final return [95% CI] | over training [95% CI] | X is (final / over training) |")

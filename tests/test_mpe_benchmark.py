@@ -201,7 +201,8 @@ def test_plot_draws_the_variants_beside_their_scripts_and_tabulates_them_by_defa
     monkeypatch.setattr(benchmark, "draw", lambda runs, path, title, lines=(), **kw: drawn.update({path: (runs, kw)}))
     argv = ["--plot", "--out", out, "--tasks", "spread", "--seeds", "11", "12", "13", "--figures-dir", "f", "--reps", "100"]
     benchmark.main(args_of(*argv))
-    assert "| mh_maddpg | maddpg | 0.50 [" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert "| mh_maddpg | maddpg | 0.50 [" in text and "| ours | peer |" not in text  # no peer run: no empty table
     assert sorted(drawn["f/benchmark_spread.png"][0]) == ["maddpg_spread", "matd3_spread"]
     # a panel only where a variant has runs (none of mh_matd3, de_maddpg or seac_maddpg here)
     panels = drawn["f/benchmark_spread_variants.png"][1]["panels"]
