@@ -380,7 +380,7 @@ def draw(runs, path, title, lines=(), column=1, panels=None):
     panels = {title: list(runs)} if panels is None else panels
     cols = min(len(panels), 4)
     rows = -(-len(panels) // cols)
-    size = (7, 4.5) if len(panels) == 1 else (3.6 * cols, 2.9 * rows)
+    size = (7, 4.5) if len(panels) == 1 else (3.6 * cols, max(2.9 * rows, 4.2))  # room for the y label on one row
     fig, axes = plt.subplots(rows, cols, figsize=size, sharex=True, sharey=True, squeeze=False)
     for ax, (subtitle, names) in zip(axes.flat, panels.items()):
         for name in (n for n in names if n in runs):
