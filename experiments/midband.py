@@ -20,6 +20,7 @@ import json
 import os
 import shlex
 import sys
+import time
 from dataclasses import dataclass
 
 import tyro
@@ -56,7 +57,8 @@ class Args:
     workers: int = os.cpu_count() or 1
     """runs at a time on this machine (each gets one thread)"""
     start_within_h: float | None = None
-    """start runs only during the first this many hours; the runs going then finish, the others wait for a rerun"""
+    """start runs only during the first this many hours of this invocation (over all its candidates and batches); the
+    runs going then finish, the others wait for a rerun"""
     total_timesteps: int | None = None
     """environment steps of every run (default: the script's own, 300,000; other values are for trying the tool)"""
     dry_run: bool = False
@@ -180,13 +182,15 @@ def main(args):
 
     check_commands([job for name in CANDIDATES for job in jobs(name, args)[:1]])
     make_logs(args.out, "midband.py")
+    deadline = None if args.start_within_h is None else time.time() + 3600 * args.start_within_h  # for every batch
     name = FIRST
     while name is not None:
         pf = potential_fields([name], args)[name]
         said = verdict(successes(name, args), pf)
         while said is None:
             todo = [job for job in jobs(name, args) if unfinished(args.out, job) is not None][: args.workers]
-            code = run_all(todo, args.out, args.workers, args.start_within_h)
+            window = None if deadline is None else max(0.0, (deadline - time.time()) / 3600)
+            code = run_all(todo, args.out, args.workers, window)
             if code:
                 return code
             if not todo or any(unfinished(args.out, job) is not None for job in todo):

@@ -114,6 +114,26 @@ def test_a_run_stopped_before_it_ends_leaves_the_selection_to_a_rerun(tmp_path, 
     assert "rerun to resume" in capsys.readouterr().out
 
 
+def test_the_start_window_counts_from_the_invocation_not_from_each_batch(tmp_path, monkeypatch):
+    """--start-within-h 0.25: a batch of seeds takes 0.1 h, so the next gets 0.15 h of the window, the one after 0.05
+    (a fresh 0.25 each time would let a third batch start after the window has passed)."""
+    out, clock, windows = str(tmp_path), [1000.0], []
+    monkeypatch.setattr(midband.time, "time", lambda: clock[0])
+    monkeypatch.setattr(midband, "potential_fields", lambda names, args: {name: 0.6 for name in names})
+    success = {("n6_s05", 1): 0.9, ("n6_s05", 2): 0.95, ("n6_s045", 1): 0.1, ("n6_s045", 2): 0.2, ("n6_s045", 3): 0.1}
+    success |= {("n8_s08", 1): 0.4, ("n8_s08", 2): 0.5, ("n8_s08", 3): 0.35}
+    run_all, calls = fake_runner(out, success)
+
+    def timed(jobs, out_, workers, start_within_h=None):
+        windows.append(start_within_h)
+        clock[0] += 360.0
+        return run_all(jobs, out_, workers, start_within_h)
+
+    monkeypatch.setattr(midband, "run_all", timed)
+    midband.main(args_of("--out", out, "--workers", "2", "--start-within-h", "0.25"))
+    assert windows == pytest.approx([0.25, 0.15, 0.05, 0.0, 0.0])
+
+
 def test_the_potential_field_is_computed_once_and_kept(tmp_path, monkeypatch):
     import flocking_env
 
