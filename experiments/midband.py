@@ -13,7 +13,8 @@ rerun), --workers at a time. A candidate's score is the mean over its 3 seeds of
 rate; it is chosen when that lies in BAND and below the potential field's success rate on it (2,000 episodes, seed 0,
 flocking_env.evaluate_policy, kept in OUT/potential_field.json); too easy above the band or at or above the potential
 field, too hard below the band. A candidate is judged as soon as its finished seeds decide it whatever its other seeds
-would do (each taken at 0 and at 1): its other seeds then do not run.
+would do (each taken at 0 and at 1): its other seeds then do not run. Two invocations on one OUT share a candidate's
+seeds: each starts only runs the other does not hold, and waits for the other's when none is left.
 """
 
 import json
@@ -24,7 +25,7 @@ import time
 from dataclasses import dataclass
 
 import tyro
-from runner import ROOT, Job, job_path, make_logs, run_all, unfinished
+from runner import ROOT, Job, held_elsewhere, job_path, make_logs, run_all, unfinished
 
 # NAME: the environment's kwargs
 CANDIDATES = {
@@ -47,6 +48,7 @@ NEXT = {
 }
 BAND = (0.30, 0.60)  # the mean end-of-training success of a chosen candidate, both ends included
 SEEDS = (1, 2, 3)
+WAIT_S = 60  # how often a run held by another invocation is looked at again
 PF_EPISODES, PF_SEED = 2000, 0
 
 
@@ -186,9 +188,17 @@ def main(args):
     name = FIRST
     while name is not None:
         pf = potential_fields([name], args)[name]
-        said = verdict(successes(name, args), pf)
+        said, waiting = verdict(successes(name, args), pf), 0
         while said is None:
-            todo = [job for job in jobs(name, args) if unfinished(args.out, job) is not None][: args.workers]
+            left = [job for job in jobs(name, args) if unfinished(args.out, job) is not None]
+            todo = [job for job in left if not held_elsewhere(args.out, job)][: args.workers]  # the free ones
+            if not todo:  # every run left is going under another invocation: its end may decide the candidate
+                if waiting != len(left):
+                    print(f"midband.py: {name}: waiting for {len(left)} runs held by another invocation", flush=True)
+                waiting = len(left)
+                time.sleep(WAIT_S)
+                said = verdict(successes(name, args), pf)
+                continue
             window = None if deadline is None else max(0.0, (deadline - time.time()) / 3600)
             code = run_all(todo, args.out, args.workers, window)
             if code:

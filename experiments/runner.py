@@ -130,6 +130,23 @@ def unfinished(out, job):
     return None if os.path.isfile(job_path(out, job, "log")) else "log missing"
 
 
+def held_elsewhere(out, job):
+    """Whether another invocation holds the job's lock: its run is going there (run_job would skip it)."""
+    try:
+        fd = os.open(job_path(out, job, "lock"), os.O_WRONLY)
+    except FileNotFoundError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True
+    else:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return False
+    finally:
+        os.close(fd)
+
+
 def old_run_folders(out, job):
     """The job's TensorBoard folders, OUT/runs/ENV__NAME__SEED__TIME (the scripts' run name), oldest first."""
     names = sorted(os.listdir(os.path.join(out, "runs"))) if os.path.isdir(os.path.join(out, "runs")) else []

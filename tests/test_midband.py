@@ -1,6 +1,7 @@
 """experiments/midband.py: issue 31's choice of the mid-band regime by MADDPG alone (docs/results.md): its verdict on
 hand-made scores (early decisions included), the ladder it walks, its commands, and resuming."""
 
+import fcntl
 import json
 import os
 
@@ -112,6 +113,29 @@ def test_a_run_stopped_before_it_ends_leaves_the_selection_to_a_rerun(tmp_path, 
     monkeypatch.setattr(midband, "run_all", lambda jobs, *rest: 0)  # postponed: nothing ran
     assert midband.main(args_of("--out", out)) == 1
     assert "rerun to resume" in capsys.readouterr().out
+
+
+def test_two_invocations_share_a_candidates_seeds_and_wait_for_each_others_runs(tmp_path, monkeypatch, capsys):
+    """Seed 1 of n6_s05 is going under another invocation (its lock held): --workers 1 runs seed 2, then seed 3, then
+    waits for seed 1 instead of giving up; the other invocation's seed 1 ends (0.4) and decides the candidate."""
+    out = str(tmp_path)
+    monkeypatch.setattr(midband, "potential_fields", lambda names, args: {name: 0.6 for name in names})
+    run_all, calls = fake_runner(out, {("n6_s05", 1): 0.4, ("n6_s05", 2): 0.45, ("n6_s05", 3): 0.5})
+    monkeypatch.setattr(midband, "run_all", run_all)
+    held = midband.jobs(midband.FIRST, args_of())[0]
+    os.makedirs(tmp_path / "logs", exist_ok=True)
+    lock = open(midband.job_path(out, held, "lock"), "w")
+    fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)  # the other invocation's run
+
+    def other_invocation_ends(seconds):  # while this one waits, the other's run of seed 1 finishes
+        run_all([held], out, 1)
+        lock.close()
+
+    monkeypatch.setattr(midband.time, "sleep", other_invocation_ends)
+    assert midband.main(args_of("--out", out, "--workers", "1")) == 0
+    assert calls == [[("maddpg_n6_s05", 2)], [("maddpg_n6_s05", 3)], [("maddpg_n6_s05", 1)]]  # the last: the other's
+    printed = capsys.readouterr().out
+    assert "n6_s05: waiting for 1 runs held by another invocation" in printed and "the mid-band regime" in printed
 
 
 def test_the_start_window_counts_from_the_invocation_not_from_each_batch(tmp_path, monkeypatch):
