@@ -26,7 +26,6 @@ import re
 import sys
 from dataclasses import dataclass, replace
 
-import numpy as np
 import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -36,7 +35,6 @@ from runner import job_path, read_record, run_job, unfinished  # noqa: E402
 LIMIT_H = 2.5  # the rule: a 300,000-step MH run above this at K = 4 means K = 2
 PROBE_STEPS = 20_000  # the probe's steps past learning starts
 CONFIGS = ("maddpg", "mh_maddpg")
-MIN_RUNS = 3  # plot.MIN_SEEDS: fewest runs a side for a verdict
 SPS_LINE = re.compile(r"global_step=(\d+), SPS=(\d+)")
 
 
@@ -168,50 +166,27 @@ COMPARISONS = [((name, True), (name, False)) for name in CONFIGS] + [(("mh_maddp
 
 
 def judge(args):
-    """Print the sides' table and the comparisons' verdicts (see the module's docstring)."""
-    from claims import Part, judge_part
-    from paper import MC_SEEDS
-    from plot import SUCCESS
-    from rliable import metrics
+    """Print the sides' table and the comparisons' verdicts (see the module's docstring), in compare.py's rows."""
+    from compare import PAIRS_HEAD, SIDES_HEAD, footnote, pair_rows, side_row
 
-    runs, finals, minutes = {}, {}, {}
+    runs, finals, walls = {}, {}, {}
     for raised in (False, True):
         s = study(args, args.updates_per_step if raised else None)
         for name, seeds in finished(args, args.updates_per_step if raised else None).items():
             runs[name, raised] = {seed: curve for seed, (curve, _) in seeds.items()}
             finals[name, raised] = {seed: final for seed, (_, final) in seeds.items()}
-            walls = [read_record(job_path(s.out, job, "json"))["wall_time_s"] for job in paper.make_jobs(s)
-                     if job.name == name and job.seed in seeds]  # fmt: skip
-            minutes[name, raised] = np.mean(walls) / 60
-    iqm = lambda x: metrics.aggregate_iqm(np.asarray(x)[:, None])  # noqa: E731
+            walls[name, raised] = [read_record(job_path(s.out, job, "json"))["wall_time_s"] for job in paper.make_jobs(s)
+                                   if job.name == name and job.seed in seeds]  # fmt: skip
     seeds = " ".join(map(str, args.seeds))
     print(f"# The update budget: K = {args.updates_per_step} against the default (K = 1), seeds {seeds}\n")
-    print("| runs | finished | final success, IQM | mean success over training, IQM | minutes per run |")
-    print("|---|---|---|---|---|")
-    for name in CONFIGS:
-        for raised in (False, True):
-            side = name, raised
-            if side not in runs:
-                print(f"| {label(args, *side)} | 0 | | | |")
-                continue
-            final = [finals[side][seed][SUCCESS] for seed in sorted(runs[side])]
-            auc = [runs[side][seed][:, SUCCESS].mean() for seed in sorted(runs[side])]
-            print(f"| {label(args, *side)} | {len(final)} | {iqm(final):.3f} | {iqm(auc):.3f} | {minutes[side]:.1f} |")
-    print("\n| A > B | score | measured | verdict |\n|---|---|---|---|")
+    print("\n".join(SIDES_HEAD))
+    for side in [(name, raised) for name in CONFIGS for raised in (False, True)]:
+        print(side_row(label(args, *side), runs.get(side, {}), finals.get(side, {}), walls.get(side, [])))
+    print("\n" + "\n".join(PAIRS_HEAD))
     for a, b in COMPARISONS:
-        for score in ("final", "auc"):
-            said = f"| {label(args, *a)} > {label(args, *b)} | {score}, success |"
-            if min(len(runs.get(a, {})), len(runs.get(b, {}))) < MIN_RUNS:
-                print(f"{said} | not judged (fewer than {MIN_RUNS} finished runs a side) |")
-                continue
-            part, pair = Part(score, SUCCESS, "A", "B"), {"A": runs[a], "B": runs[b]}
-            measured, verdict = judge_part(pair, part, 0, args.reps, {"A": finals[a], "B": finals[b]}, mc_seeds=MC_SEEDS)
-            print(f"{said} {measured} | {verdict} |")
-    print(
-        f"\nfinal = the end-of-training evaluation ({args.final_eval_episodes} episodes); mean success over training = "
-        f"the mean of the periodic evaluations (auc); P(A > B) over pairs of seeds with its 95% CI from {args.reps:,} "
-        f"stratified bootstrap resamples; fragile: a CI end within two Monte Carlo sd ({MC_SEEDS} bootstrap seeds) of 1/2"
-    )
+        sides = [(runs.get(x, {}), finals.get(x, {})) for x in (a, b)]
+        print("\n".join(pair_rows(label(args, *a), label(args, *b), *sides, args.reps)))
+    print("\n" + footnote(args.reps, args.final_eval_episodes))
 
 
 def main(args):
