@@ -167,7 +167,7 @@ def main(args):
     a = got[sides[0]][:2]
     for side in sides[1:]:
         print("\n".join(pair_rows(labels[sides[0]], labels[side], a, got[side][:2], args.reps)))
-    episodes = next(iter(shared.get("--final-eval-episodes", {"null": 0})), "null")
+    episodes = next(iter(shared.get("--final-eval-episodes", {"null": None})))  # one value, or no finished run
     print("\n" + footnote(args.reps, json.loads(episodes)))
     return 0
 

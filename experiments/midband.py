@@ -191,6 +191,9 @@ def main(args):
         said, waiting = verdict(successes(name, args), pf), 0
         while said is None:
             left = [job for job in jobs(name, args) if unfinished(args.out, job) is not None]
+            if not left:  # every seed finished, and still open: a log without its end-of-training evaluation
+                print(f"midband.py: {name}: a finished run has no end-of-training evaluation in its log", flush=True)
+                return 1
             todo = [job for job in left if not held_elsewhere(args.out, job)][: args.workers]  # the free ones
             if not todo:  # every run left is going under another invocation: its end may decide the candidate
                 if waiting != len(left):
@@ -203,7 +206,7 @@ def main(args):
             code = run_all(todo, args.out, args.workers, window)
             if code:
                 return code
-            if not todo or any(unfinished(args.out, job) is not None for job in todo):
+            if any(unfinished(args.out, job) is not None for job in todo):
                 print("midband.py: runs did not finish (postponed or stopped): rerun to resume", flush=True)
                 return 1
             said = verdict(successes(name, args), pf)

@@ -96,11 +96,11 @@ def check(args):
 def probe_job(args):
     """The probe: MH-MADDPG, seed 1, learning starts plus PROBE_STEPS steps, at the raised budget, no final evaluation."""
     probe = replace(study(args, args.updates_per_step), seeds=(1,), final_eval_episodes=None, configs=("mh_maddpg",))
-    probe.total_timesteps = paper_learning_starts() + PROBE_STEPS
+    probe.total_timesteps = learning_starts() + PROBE_STEPS
     return paper.make_jobs(probe)[0]
 
 
-def paper_learning_starts():
+def learning_starts():
     """mh_maddpg.py's default --learning-starts."""
     import mh_maddpg
 
@@ -130,7 +130,7 @@ def run_probe(args):
         why = unfinished(out, job) or outcome.status
         raise SystemExit(f"update_budget.py: error: the probe did not finish ({why}); see {job_path(out, job, 'log')}")
     with open(job_path(out, job, "log"), errors="replace") as f:
-        estimate = probe_estimate(f.read(), paper_learning_starts(), args.total_timesteps or 300_000)
+        estimate = probe_estimate(f.read(), learning_starts(), args.total_timesteps or 300_000)
     if estimate is None:
         raise SystemExit(
             f"update_budget.py: error: fewer than two SPS lines past learning starts in {job_path(out, job, 'log')}"
@@ -143,7 +143,8 @@ def run_probe(args):
 
 
 def finished(args, budget):
-    """{name: {seed: (curve array, final array)}} of the finished runs at budget, selected as paper.py selects them."""
+    """{name: ({seed: curve array}, {seed: end-of-training array}, [wall seconds])} of the finished runs at budget,
+    selected as paper.py selects them."""
     from plot import load, load_finals
 
     s = study(args, budget)
@@ -151,7 +152,9 @@ def finished(args, budget):
     kept = {}
     for job in paper.make_jobs(s):
         if unfinished(s.out, job) is None and job.seed in runs.get(job.name, {}) and job.seed in finals.get(job.name, {}):
-            kept.setdefault(job.name, {})[job.seed] = (runs[job.name][job.seed], finals[job.name][job.seed])
+            curves, ends, walls = kept.setdefault(job.name, ({}, {}, []))
+            curves[job.seed], ends[job.seed] = runs[job.name][job.seed], finals[job.name][job.seed]
+            walls.append(read_record(job_path(s.out, job, "json"))["wall_time_s"])
     return kept
 
 
@@ -169,22 +172,17 @@ def judge(args):
     """Print the sides' table and the comparisons' verdicts (see the module's docstring), in compare.py's rows."""
     from compare import PAIRS_HEAD, SIDES_HEAD, footnote, pair_rows, side_row
 
-    runs, finals, walls = {}, {}, {}
-    for raised in (False, True):
-        s = study(args, args.updates_per_step if raised else None)
-        for name, seeds in finished(args, args.updates_per_step if raised else None).items():
-            runs[name, raised] = {seed: curve for seed, (curve, _) in seeds.items()}
-            finals[name, raised] = {seed: final for seed, (_, final) in seeds.items()}
-            walls[name, raised] = [read_record(job_path(s.out, job, "json"))["wall_time_s"] for job in paper.make_jobs(s)
-                                   if job.name == name and job.seed in seeds]  # fmt: skip
+    got = {(name, raised): side for raised in (False, True)
+           for name, side in finished(args, args.updates_per_step if raised else None).items()}  # fmt: skip
+    empty = ({}, {}, [])
     seeds = " ".join(map(str, args.seeds))
     print(f"# The update budget: K = {args.updates_per_step} against the default (K = 1), seeds {seeds}\n")
     print("\n".join(SIDES_HEAD))
     for side in [(name, raised) for name in CONFIGS for raised in (False, True)]:
-        print(side_row(label(args, *side), runs.get(side, {}), finals.get(side, {}), walls.get(side, [])))
+        print(side_row(label(args, *side), *got.get(side, empty)))
     print("\n" + "\n".join(PAIRS_HEAD))
     for a, b in COMPARISONS:
-        sides = [(runs.get(x, {}), finals.get(x, {})) for x in (a, b)]
+        sides = [got.get(x, empty)[:2] for x in (a, b)]
         print("\n".join(pair_rows(label(args, *a), label(args, *b), *sides, args.reps)))
     print("\n" + footnote(args.reps, args.final_eval_episodes))
 

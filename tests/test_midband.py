@@ -138,6 +138,22 @@ def test_two_invocations_share_a_candidates_seeds_and_wait_for_each_others_runs(
     assert "n6_s05: waiting for 1 runs held by another invocation" in printed and "the mid-band regime" in printed
 
 
+def test_finished_runs_without_their_end_of_training_evaluation_stop_the_selection_in_one_line(tmp_path, monkeypatch, capsys):
+    out = str(tmp_path)
+    monkeypatch.setattr(midband, "potential_fields", lambda names, args: {name: 0.6 for name in names})
+    run_all, calls = fake_runner(out, {("n6_s05", seed): 0.4 for seed in (1, 2, 3)})
+    monkeypatch.setattr(midband, "run_all", run_all)
+    os.makedirs(tmp_path / "logs")
+    for job in midband.jobs(midband.FIRST, args_of()):  # finished runs whose logs lost their last line
+        run_all([job], out, 1)
+        path = midband.job_path(out, job, "log")
+        lines = open(path).read().splitlines()
+        open(path, "w").write("\n".join(lines[:-1]) + "\n")
+    monkeypatch.setattr(midband.time, "sleep", lambda s: pytest.fail("waited for runs that no one holds"))
+    assert midband.main(args_of("--out", out)) == 1
+    assert "n6_s05: a finished run has no end-of-training evaluation in its log" in capsys.readouterr().out
+
+
 def test_the_start_window_counts_from_the_invocation_not_from_each_batch(tmp_path, monkeypatch):
     """--start-within-h 0.25: a batch of seeds takes 0.1 h, so the next gets 0.15 h of the window, the one after 0.05
     (a fresh 0.25 each time would let a third batch start after the window has passed)."""
