@@ -134,6 +134,10 @@ class Args:
     """runs at a time on this machine (each gets one thread)"""
     start_within_h: float | None = None
     """start runs only during the first this many hours; the others wait for a rerun"""
+    end_within_h: float | None = None
+    """start a run only if it is expected to end inside the first this many hours (as long as the longest finished run
+    of its configuration under --out, of any when it has none; no estimate before the first); the others wait for a
+    rerun"""
     out: str | None = None
     """the output folder (default: results/benchmark, results/benchmark_tuning with --tuning, results/benchmark_flocking
     with --flocking)"""
@@ -197,6 +201,9 @@ def check(args):
         )
     if args.workers < 1:
         errors.append(f"--workers must be positive, got {args.workers}")
+    for flag, hours in (("--start-within-h", args.start_within_h), ("--end-within-h", args.end_within_h)):
+        if hours is not None and not hours > 0:
+            errors.append(f"{flag} must be positive, got {hours}")
     if errors:
         raise SystemExit(f"mpe_benchmark.py: error: {'; '.join(errors)}")
 
@@ -713,15 +720,15 @@ def main(args):
     check_commands([job for job in jobs if not job.command[1].endswith("peer_lizhi.py")])
     make_logs(args.out, "mpe_benchmark.py")
     if not args.flocking:
-        return run_all(jobs, args.out, args.workers, args.start_within_h)
+        return run_all(jobs, args.out, args.workers, args.start_within_h, args.end_within_h)
     cost, runs = flocking_jobs(args)  # the cost check's two runs side by side (nothing else should run then)
-    code = run_all(cost, args.out, min(args.workers, 2), args.start_within_h)
+    code = run_all(cost, args.out, min(args.workers, 2), args.start_within_h, args.end_within_h)
     ratio, line = cost_check(args, cost)
     print(line, flush=True)
     if code or ratio is None or ratio > COST_LIMIT:
         print(f"the flocking runs are not made: {'the recipe costs more than the limit' if ratio else 'see above'}")
         return code
-    return run_all(runs, args.out, args.workers, args.start_within_h)
+    return run_all(runs, args.out, args.workers, args.start_within_h, args.end_within_h)
 
 
 if __name__ == "__main__":

@@ -115,6 +115,10 @@ class Args:
     start_within_h: float | None = None
     """start runs only during the first this many hours; the runs going then finish, the others wait for a rerun
     (default: no limit)"""
+    end_within_h: float | None = None
+    """start a run only if it is expected to end inside the first this many hours (as long as the longest finished run
+    of its configuration under --out, of any when it has none; no estimate before the first); the others wait for a
+    rerun (default: no limit)"""
     out: str = "results/paper"
     """the output folder: logs/ (logs, records, locks), runs/ (TensorBoard), slurm/ (Slurm logs)"""
     env_kwargs: str = PAPER_DIFFICULTY
@@ -169,6 +173,8 @@ def check(args):
         errors.append(f"--workers must be positive, got {args.workers}")
     if args.start_within_h is not None and not args.start_within_h > 0:
         errors.append(f"--start-within-h must be positive, got {args.start_within_h}")
+    if args.end_within_h is not None and not args.end_within_h > 0:
+        errors.append(f"--end-within-h must be positive, got {args.end_within_h}")
     if args.reps is None:
         args.reps = 50_000 if args.rules == "mid-band" else 2000
     if args.last < 0 or args.reps < 1 or args.slurm_timeout_min < 1:
@@ -430,7 +436,7 @@ def main(args):
     if args.slurm:
         submit_slurm(jobs, args.out, args)
         return 0
-    return run_all(jobs, args.out, args.workers, args.start_within_h)
+    return run_all(jobs, args.out, args.workers, args.start_within_h, args.end_within_h)
 
 
 if __name__ == "__main__":

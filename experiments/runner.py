@@ -29,8 +29,9 @@ from dataclasses import dataclass
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # status: "done" (it ran, exit_code says how it ended), "skipped" (finished before), "elsewhere" (another process holds
-# its lock), "postponed" (not started: stopped, or past the start window), "error" (the runner failed on it, last_line
-# says how, as it says what the log of a failed run ends with)
+# its lock), "postponed" (not started: stopped, or past the start window), "outlasting" (not started: it would not end
+# inside the end window), "error" (the runner failed on it, last_line says how, as it says what the log of a failed run
+# ends with)
 Outcome = namedtuple("Outcome", "status exit_code wall_s last_line", defaults=(None, 0.0, ""))
 
 
@@ -216,12 +217,31 @@ ENDS = {
 }
 
 
-def run_all(jobs, out, workers, start_within_h=None):
-    """Run the jobs not finished here, workers at a time, none after start_within_h hours (the runs going then finish);
-    a line per job that ends, with the counts, the jobs left and an ETA. Returns the exit code: 130 when a signal
-    stopped it, 1 when a run failed or was interrupted or the runner failed on one, else 0."""
+def finished_walls(out):
+    """{NAME: the wall times of its runs under OUT that exited 0}, any invocation's."""
+    walls = {}
+    for path in sorted(glob.glob(os.path.join(out, "logs", "*__*.json"))):
+        if (record := read_record(path)) is not None and record["exit_code"] == 0:
+            walls.setdefault(os.path.basename(path).rsplit("__", 1)[0], []).append(record["wall_time_s"])
+    return walls
+
+
+def expected_wall(out, name):
+    """How long a run of NAME is expected to take here, in seconds: the longest of its runs under OUT that exited 0,
+    of every configuration's when NAME has none; 0 when none has finished (no estimate)."""
+    walls = finished_walls(out)
+    return max(walls.get(name) or [wall for name_walls in walls.values() for wall in name_walls] or [0.0])
+
+
+def run_all(jobs, out, workers, start_within_h=None, end_within_h=None):
+    """Run the jobs not finished here, workers at a time, none after start_within_h hours (the runs going then finish)
+    and none that would not end inside end_within_h hours (by expected_wall, looked up as it would start: a job that
+    does not fit leaves its worker to the next one, which may); a line per job that ends, with the counts, the jobs left
+    and an ETA. Returns the exit code: 130 when a signal stopped it, 1 when a run failed or was interrupted or the
+    runner failed on one, else 0."""
     stop, counts = Stop(), Counter()
     deadline = math.inf if start_within_h is None else time.time() + 3600 * start_within_h
+    end_by = math.inf if end_within_h is None else time.time() + 3600 * end_within_h
 
     def on_signal(signum, frame):
         stop.set()  # first: a run started from now on ignores SIGTERM, as this process will, and is killed as it starts
@@ -235,12 +255,16 @@ def run_all(jobs, out, workers, start_within_h=None):
     mine = [s for s in (signal.SIGINT, signal.SIGTERM) if main and signal.getsignal(s) is not signal.SIG_IGN]
     previous = {s: signal.signal(s, on_signal) for s in mine}
     todo = [job for job in jobs if unfinished(out, job) is not None]
-    left, walls = list(todo), {}  # walls: NAME: the wall times of its runs that exited 0, earlier invocations' too
-    for path in sorted(glob.glob(os.path.join(out, "logs", "*__*.json"))):
-        if (record := read_record(path)) is not None and record["exit_code"] == 0:
-            walls.setdefault(os.path.basename(path).rsplit("__", 1)[0], []).append(record["wall_time_s"])
+    left, walls = list(todo), finished_walls(out)  # walls: for the ETA, this invocation's runs added as they end
     print(f"{len(jobs)} runs: {len(jobs) - len(todo)} finished before, {len(todo)} to do", flush=True)
-    work = lambda job: run_job(job, out, stop) if time.time() < deadline else Outcome("postponed")  # noqa: E731
+
+    def work(job):
+        if time.time() >= deadline:
+            return Outcome("postponed")
+        if time.time() + expected_wall(out, job.name) >= end_by:  # no estimate yet: it starts inside the window
+            return Outcome("outlasting")
+        return run_job(job, out, stop)
+
     with ThreadPoolExecutor(workers) as pool:
         futures = {pool.submit(work, job): job for job in todo}
         for future in as_completed(futures):
@@ -256,13 +280,13 @@ def run_all(jobs, out, workers, start_within_h=None):
             elif kind == "done":
                 walls.setdefault(job.name, []).append(outcome.wall_s)
             counts[kind] += 1
-            if kind == "postponed":
+            if kind in ("postponed", "outlasting"):
                 continue
             what = f"exit {outcome.exit_code} after {outcome.wall_s:.0f} s -> {job_path(out, job, 'log')}"
             what = {"elsewhere": "held by another invocation", "skipped": "finished by another one", "error": "not run"}.get(
                 kind, what
             )
-            more = ", ".join(f"{n} {k}" for k, n in counts.items() if k not in ("done", "postponed"))
+            more = ", ".join(f"{n} {k}" for k, n in counts.items() if k not in ("done", "postponed", "outlasting"))
             done = f"{len(todo) - len(left)}/{len(todo)} done" + (f" ({more})" if more else "")
             print(f"{job.name} seed {job.seed}: {what}; {done}, {len(left)} left, ETA {eta(walls, left, workers)}")
             if kind in ENDS:
@@ -272,6 +296,11 @@ def run_all(jobs, out, workers, start_within_h=None):
         signal.signal(s, handler)
     if counts["postponed"] and not stop.is_set():
         print(f"{counts['postponed']} runs not started: the start window (--start-within-h) had passed; rerun to go on")
+    if counts["outlasting"] and not stop.is_set():
+        print(
+            f"{counts['outlasting']} runs not started: they would not have ended inside --end-within-h (a run is expected"
+            " to take as long as the longest finished run of its configuration here); rerun to go on"
+        )
     if stop.is_set():
         print(f"interrupted: rerun the same command to resume; the runs under {out} that did not finish are redone")
     return 130 if stop.is_set() else 1 if counts["failed"] + counts["interrupted"] + counts["error"] else 0

@@ -67,6 +67,7 @@ def test_every_factor_sets_flags_its_script_takes():
         (["--seeds", "-1"], "must lie in [0, 2**31)"),
         (["--total-timesteps", "1234"], "multiple of 5000"),
         (["--workers", "0"], "--workers must be positive"),
+        (["--end-within-h", "0"], "--end-within-h must be positive, got 0.0"),
     ],
 )
 def test_bad_arguments_get_one_line(argv, said):

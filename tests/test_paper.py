@@ -115,6 +115,7 @@ def test_configs_picks_configurations_of_the_figures_in_its_order_within_each_se
         (["--dry-run", "--env-kwargs", "{bad"], "--env-kwargs is not valid JSON"),
         (["--dry-run", "--workers", "0"], "--workers must be positive, got 0"),
         (["--dry-run", "--start-within-h", "0"], "--start-within-h must be positive, got 0.0"),
+        (["--dry-run", "--end-within-h", "-1"], "--end-within-h must be positive, got -1.0"),
         (["--plot", "--slurm"], "--plot runs nothing: it goes without --dry-run and --slurm"),
         (["--slurm"], "--slurm: no sbatch on this machine's PATH"),
         (["--dry-run", "--seeds", "1", "-1"], "--seeds must lie in [0, 2**31), got 1 -1"),

@@ -285,6 +285,35 @@ def test_start_within_h_lets_the_runs_going_finish_and_starts_no_more(tmp_path, 
     assert runner.run_all(jobs, out, 2) == 0 and times_run(out, 4) == [1, 1, 1, 1]
 
 
+def test_end_within_h_starts_only_the_runs_expected_to_end_inside_it(tmp_path, capsys):
+    """Expected: the longest finished run of the job's configuration (job0's: 2 h, job1's: 1 s), of any configuration
+    for one without a finished run (job2: 2 h): only job1 fits a 1-hour window, and its worker does not wait."""
+    out = str(tmp_path)
+    jobs = stand_in_jobs(out, 3)
+    os.makedirs(os.path.join(out, "logs"), exist_ok=True)
+    for name, seed, wall in (("job0", 7, 10.0), ("job0", 8, 7200.0), ("job1", 7, 1.0), ("job1", 8, 5000.0)):
+        with open(os.path.join(out, "logs", f"{name}__{seed}.json"), "w") as f:  # job1's 5000 s run failed: not counted
+            json.dump({"command": ["x"], "exit_code": 0 if wall != 5000.0 else 1, "wall_time_s": wall}, f)
+    assert runner.expected_wall(out, "job0") == 7200.0 and runner.expected_wall(out, "job1") == 1.0
+    assert runner.expected_wall(out, "job2") == 7200.0
+    assert runner.run_all(jobs, out, 1, end_within_h=1.0) == 0
+    assert times_run(out, 3) == [0, 1, 0] and runner.unfinished(out, jobs[1]) is None
+    printed = capsys.readouterr().out
+    assert "2 runs not started: they would not have ended inside --end-within-h" in printed
+    assert runner.run_all(jobs, out, 1) == 0 and times_run(out, 3) == [1, 1, 1]
+
+
+def test_end_within_h_reads_the_estimate_as_each_run_would_start(tmp_path, capsys):
+    """No finished run: the first starts (no estimate, inside the window); its own wall time (2 s and more), known when
+    it ends, keeps the others out of the 1 s or so of a 3 s window left then (a loaded machine makes it less)."""
+    out = str(tmp_path)
+    jobs = stand_in_jobs(out, 3, sleep=2.0)
+    assert runner.expected_wall(out, "job0") == 0.0
+    assert runner.run_all(jobs, out, 1, end_within_h=3.0 / 3600) == 0
+    assert times_run(out, 3) == [1, 0, 0]
+    assert "2 runs not started: they would not have ended inside --end-within-h" in capsys.readouterr().out
+
+
 def test_an_error_of_the_runner_on_one_job_is_reported_and_the_others_go_on(tmp_path, capsys, monkeypatch):
     out = str(tmp_path)
     jobs = stand_in_jobs(out, 3)
