@@ -11,7 +11,8 @@ and its name only through the script's own --exp-name (a --seed or an --exp-name
 runs would all be one seed, or one name, logged under others). The runs go through
 experiments/runner.py, as experiments/paper.py's do: a run that ends writes OUT/logs/NAME__S.json (command, exit code,
 wall time, git commit, start time), a rerun of the same command skips the runs that exited 0 with the same flags and
-redoes the others, a lock keeps two invocations on one OUT from running a run twice, and Ctrl-C stops the runs going. A
+redoes the others, a lock keeps two invocations on one OUT from running a run twice, --start-within-h and
+--end-within-h keep a sitting's runs inside its hours (as paper.py's do), and Ctrl-C stops the runs going. A
 run that exits non-zero is reported with its log's last line (a tyro error by its text) and the others go on; the exit
 code is then 1 (130 when interrupted). Runs start seed by seed (every script's seed 1 first); with --by-script, script
 by script (every seed of the first script first: what a study needs when a later setting is computed from an earlier
@@ -39,6 +40,21 @@ def parser():
     p.add_argument("--out", default="results", help="the output folder: logs/, runs/ (default: results)")
     p.add_argument("--threads", type=int, default=None, help="torch threads per run (default: cores / workers)")
     p.add_argument("--by-script", action="store_true", help="start every seed of a script before the next script")
+    p.add_argument(
+        "--start-within-h",
+        type=float,
+        default=None,
+        metavar="H",
+        help="start runs only during the first H hours; the runs going then finish, the others wait for a rerun",
+    )
+    p.add_argument(
+        "--end-within-h",
+        type=float,
+        default=None,
+        metavar="H",
+        help="start a run only if it is expected to end inside the first H hours (as long as the longest finished run "
+        "of its name under --out, of any when it has none; no estimate before the first); the others wait for a rerun",
+    )
     return p
 
 
@@ -81,6 +97,9 @@ def make_jobs(args, extra):
         errors.append(f"--seeds must differ and lie in [0, 2**31), got {' '.join(map(str, args.seeds))}")
     if args.workers < 1 or (args.threads is not None and args.threads < 1):
         errors.append(f"--workers and --threads must be positive, got {args.workers} and {args.threads}")
+    for flag, hours in (("--start-within-h", args.start_within_h), ("--end-within-h", args.end_within_h)):
+        if hours is not None and not hours > 0:
+            errors.append(f"{flag} must be positive, got {hours}")
     if errors:
         raise SystemExit(f"run.py: error: {'; '.join(errors)}")
     threads = str(args.threads or max(1, (os.cpu_count() or 1) // args.workers))
@@ -101,7 +120,7 @@ def main(argv=None):
     args = parser().parse_args(argv[: argv.index("--")] if "--" in argv else argv)
     jobs = make_jobs(args, extra)
     make_logs(args.out, "run.py")
-    return run_all(jobs, args.out, args.workers)
+    return run_all(jobs, args.out, args.workers, args.start_within_h, args.end_within_h)
 
 
 if __name__ == "__main__":

@@ -367,6 +367,27 @@ def test_run_py_runs_every_script_and_seed_with_its_flags_and_the_extra_args_and
     assert "    FAILED, its log ends: Unrecognized options: --no-such-flag" in capsys.readouterr().out
 
 
+def test_run_py_starts_only_the_runs_expected_to_end_inside_end_within_h(tmp_path, capsys):
+    """a's longest finished run took 2 h, stand_in's 1 s: in a 1-hour window only stand_in's two seeds start."""
+    script, out = stand_in(str(tmp_path)), str(tmp_path / "o")
+    os.makedirs(os.path.join(out, "logs"))
+    for name, wall in (("a", 7200.0), ("stand_in", 1.0)):
+        with open(os.path.join(out, "logs", f"{name}__9.json"), "w") as f:
+            json.dump({"command": ["x"], "exit_code": 0, "wall_time_s": wall}, f)
+    argv = ["--scripts", f"{script}:--exp-name a", script, "--seeds", "1", "2", "--out", out, "--workers", "1"]
+    assert run.main([*argv, "--end-within-h", "1", "--", "--sleep", "0"]) == 0
+    assert len(ran(out, "a")) == 0 and len(ran(out, "x")) == 2
+    assert "2 runs not started: they would not have ended inside --end-within-h" in capsys.readouterr().out
+
+
+def test_run_py_passes_its_windows_to_the_runner(tmp_path, monkeypatch):
+    got = []
+    monkeypatch.setattr(run, "run_all", lambda jobs, out, workers, *windows: got.append(windows) or 0)
+    argv = ["--scripts", "maddpg.py", "--out", str(tmp_path / "o")]
+    assert run.main([*argv, "--start-within-h", "0.5", "--end-within-h", "2"]) == 0 and run.main(argv) == 0
+    assert got == [(0.5, 2.0), (None, None)]
+
+
 @pytest.mark.parametrize(
     "argv, message",
     [
@@ -379,6 +400,9 @@ def test_run_py_runs_every_script_and_seed_with_its_flags_and_the_extra_args_and
         (["--scripts", "maddpg.py", "--seeds", "1", "1"], "--seeds must differ and lie in [0, 2**31), got 1 1"),
         (["--scripts", "maddpg.py", "--seeds", "-1"], "--seeds must differ and lie in [0, 2**31), got -1"),
         (["--scripts", "maddpg.py", "--seeds", str(2**31)], "--seeds must differ and lie in [0, 2**31), got 2147483648"),
+        (["--scripts", "maddpg.py", "--start-within-h", "0"], "--start-within-h must be positive, got 0.0"),
+        (["--scripts", "maddpg.py", "--end-within-h", "-1"], "--end-within-h must be positive, got -1.0"),
+        (["--scripts", "maddpg.py", "--end-within-h", "nan"], "--end-within-h must be positive, got nan"),
     ],
 )
 def test_run_py_refuses_bad_arguments_in_one_line(argv, message, tmp_path):
@@ -404,5 +428,14 @@ def test_run_py_help_explains_every_flag_and_the_extra_args(capsys):
     printed = capsys.readouterr().out
     assert all(action.help for action in run.parser()._actions)
     assert "extra args: everything after a lone -- is passed to every run's script" in printed
-    for flag in ("--scripts", "--seeds", "--workers", "--out", "--threads", "--by-script"):
+    for flag in (
+        "--scripts",
+        "--seeds",
+        "--workers",
+        "--out",
+        "--threads",
+        "--by-script",
+        "--start-within-h",
+        "--end-within-h",
+    ):
         assert flag in printed
