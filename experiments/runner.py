@@ -259,6 +259,8 @@ def run_all(jobs, out, workers, start_within_h=None, end_within_h=None):
     print(f"{len(jobs)} runs: {len(jobs) - len(todo)} finished before, {len(todo)} to do", flush=True)
 
     def work(job):
+        if unfinished(out, job) is None:  # finished by another invocation since: not a run the windows kept out
+            return Outcome("skipped")
         if time.time() >= deadline:
             return Outcome("postponed")
         if time.time() + expected_wall(out, job.name) >= end_by:  # no estimate yet: it starts inside the window

@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 
 import pytest
@@ -312,6 +313,25 @@ def test_end_within_h_reads_the_estimate_as_each_run_would_start(tmp_path, capsy
     assert runner.run_all(jobs, out, 1, end_within_h=3.0 / 3600) == 0
     assert times_run(out, 3) == [1, 0, 0]
     assert "2 runs not started: they would not have ended inside --end-within-h" in capsys.readouterr().out
+
+
+def test_a_run_another_invocation_finished_meanwhile_is_not_counted_as_kept_out_by_a_window(tmp_path, capsys):
+    """job1 (its longest run 2 h: outside a 1-hour window) is finished elsewhere while job0 runs: it is reported as
+    finished by another one, not among the runs the window kept out."""
+    out = str(tmp_path)
+    jobs = stand_in_jobs(out, 2, sleep=2.0)
+    jobs[1] = runner.Job("job1", 1, tuple(jobs[1].command[:4]) + ("--sleep", "0") + tuple(jobs[1].command[6:]))
+    os.makedirs(os.path.join(out, "logs"), exist_ok=True)
+    for name, wall in (("job0", 0.5), ("job1", 7200.0)):
+        with open(os.path.join(out, "logs", f"{name}__9.json"), "w") as f:
+            json.dump({"command": ["x"], "exit_code": 0, "wall_time_s": wall}, f)
+    elsewhere = threading.Thread(target=lambda: wait_for(lambda: ran(out, "job0")) or runner.run_job(jobs[1], out))
+    elsewhere.start()
+    assert runner.run_all(jobs, out, 1, end_within_h=1.0) == 0
+    elsewhere.join()
+    assert times_run(out, 2) == [1, 1]
+    printed = capsys.readouterr().out
+    assert "job1 seed 1: finished by another one" in printed and "not started" not in printed
 
 
 def test_an_error_of_the_runner_on_one_job_is_reported_and_the_others_go_on(tmp_path, capsys, monkeypatch):
