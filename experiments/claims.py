@@ -16,7 +16,7 @@ A part is judged by rliable's probability of improvement P(A > B) over pairs of 
 otherwise; a margin part by the bootstrap 95% CI of the IQM gap: supported when it lies at or above MARGIN, not
 supported when below, inconclusive otherwise. A claim is supported when every part is, not supported when any part is
 not, inconclusive otherwise; "not judged" when a configuration it needs has no logs, fewer than MIN_SEEDS runs, or
-runs that end at another step than the others.
+runs that end at another step than the others (its parts that can be judged are, and listed: a study under way).
 
 Added after the matrix ran, as notes that change no verdict: an end of a CI of P(A > B) that lies within resampling
 noise of 1/2 is marked borderline (borderline_ends); a part whose runs all score the same says so (a tie at that
@@ -306,36 +306,44 @@ def instability_note(runs, names, last, labels):
     )
 
 
+def blocked(runs, parts, finals=None):
+    """Why the parts cannot be judged together (None when they can): unjudgeable's reasons over their
+    configurations, or, with finals, runs without the end-of-training evaluation a final, gain or margin part needs."""
+    why = unjudgeable(runs, sorted({name for part in parts for name in (part.a, part.b)}))
+    if why is None and finals is not None:
+        ended = {n for part in parts if part.score in ("final", "gain", "margin") for n in (part.a, part.b)}
+        no_final = sorted(n for n in ended if not set(runs[n]) <= set(finals.get(n, {})))
+        why = f"no end-of-training evaluation: {', '.join(no_final)}" if no_final else None
+    return why
+
+
 def claims_report(runs, figures, last, reps, labels=None, finals=None, relative=False, mc_seeds=0):
     """Markdown lines: for each claim of the figures, its verdict, then a table of its parts; labels: {figure: {name:
     legend label}} (default: the names); finals, relative, mc_seeds: the mid-band study's rules (the module's
-    docstring), off by default."""
+    docstring), off by default. A claim that cannot be judged yet (blocked) still gets the table of the parts that can
+    be, the others "not judged" with why, while its configurations come in; its verdict waits for all of them."""
     lines = []
     for figure in figures:
         names = (labels or {}).get(figure, {})
         for words, parts in CLAIMS[figure]:
-            why = unjudgeable(runs, sorted({name for part in parts for name in (part.a, part.b)}))
+            why = blocked(runs, parts, finals)
+            ready = [part for part in parts if blocked(runs, [part], finals) is None] if why else parts
             if why:
-                lines += [f'**{figure}: "{words}": not judged** ({why})', ""]
-                continue
-            if finals is not None:
-                ended = {n for part in parts if part.score in ("final", "gain", "margin") for n in (part.a, part.b)}
-                no_final = sorted(n for n in ended if not set(runs[n]) <= set(finals.get(n, {})))
-                if no_final:
-                    lines += [
-                        f'**{figure}: "{words}": not judged** (no end-of-training evaluation: {", ".join(no_final)})',
-                        "",
-                    ]
+                some = f"; {len(ready)} of its {len(parts)} parts can be, below" if ready else ""
+                lines += [f'**{figure}: "{words}": not judged** ({why}{some})', ""]
+                if not ready:
                     continue
-            judged = [judge_part(runs, part, last, reps, finals, relative, mc_seeds) for part in parts]
-            lines += [f'**{figure}: "{words}": {judge_claim([v for _, v in judged])}**', ""]
+            judged = {part: judge_part(runs, part, last, reps, finals, relative, mc_seeds) for part in ready}
+            if not why:
+                lines += [f'**{figure}: "{words}": {judge_claim([v for _, v in judged.values()])}**', ""]
             lines += ["| A beats B | score | measured | part |", "|---|---|---|---|"]
-            for part, (measured, v) in zip(parts, judged):
+            for part in parts:
+                measured, v = judged.get(part) or (f"not yet: {blocked(runs, [part], finals)}", "not judged")
                 column = "success" if part.column == SUCCESS else "return"
                 a, b = (names.get(name, name) for name in (part.a, part.b))
                 lines.append(f"| {a} > {b} | {part.score}, {column} | {measured} | {v} |")
             lines.append("")
-            if any(part.score == "instability" for part in parts):
+            if not why and any(part.score == "instability" for part in parts):
                 note = instability_note(runs, dict.fromkeys(name for part in parts for name in (part.a, part.b)), last, names)
                 lines += [note, ""] if note else []
     return lines

@@ -75,6 +75,29 @@ def test_a_stability_claim_says_how_instability_goes_with_learning():
     assert claims.instability_note(runs, ["de_matd3", "mh_matd3"], 1, {}) is None
 
 
+def test_a_claim_not_judged_yet_lists_the_parts_its_runs_can_judge():
+    """A study under way (issue 31): MH-MATD3 and MATD3 are in, the other baselines not; the claim waits for them,
+    and its parts against MATD3 are judged and listed, the others said to wait."""
+    runs = {"mh_matd3": one_evaluation([0.1, 0.2, 0.3]), "matd3": one_evaluation([0.6, 0.7, 0.8])}
+    lines = claims.claims_report(runs, ["fig4"], 1, 50)
+    head = lines.index(
+        '**fig4: "MH-MATD3 surpasses the baselines by a large margin in success rate and reward": not judged** '
+        "(no logs of de_matd3, matd3_gr, seac_matd3; 3 of its 12 parts can be, below)"
+    )
+    table = lines[head + 2 : head + 17]
+    assert table[2].startswith("| mh_matd3 > matd3 | final, success | P(A > B) = 0.00 [0.00, 0.00]")
+    assert table[2].endswith("| not supported |") and len(table) == 15 and table[-1] == ""
+    assert "| mh_matd3 > de_matd3 | final, success | not yet: no logs of de_matd3 | not judged |" in table
+    assert sum(line.endswith("| not judged |") for line in table) == 9
+    # a claim none of whose parts can be judged is one line, as before
+    assert lines[
+        lines.index(
+            '**fig4: "DE-MATD3 and SEAC-MATD3 are even inferior to MATD3": not judged** (no logs of de_matd3, seac_matd3)'
+        )
+        + 2
+    ].startswith("**fig4:")
+
+
 # The mid-band study's rules (issue 31): the end-of-training evaluation as "final", stability relative to the level
 # reached, and the Monte Carlo error of every CI end with "fragile" marks.
 
