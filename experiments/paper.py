@@ -329,6 +329,27 @@ def cost_table(args):
     return lines
 
 
+def seed_ranges(seeds):
+    """The seeds, sorted, each run of consecutive ones as a range: "21-23, 25"."""
+    spans = []
+    for seed in sorted(seeds):
+        if spans and seed == spans[-1][1] + 1:
+            spans[-1][1] = seed
+        else:
+            spans.append([seed, seed])
+    return ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in spans)
+
+
+def not_run_yet(seeds_by_name):
+    """The runs with neither record nor log, {name: seeds}, as "N runs of this matrix (seeds 24-30: a, b; seed 5: c)",
+    grouped by their seeds: a study that gives some configurations fewer seeds sees which are not run."""
+    groups = {}  # the seeds -> the names missing them
+    for name, seeds in seeds_by_name.items():
+        groups.setdefault(tuple(sorted(seeds)), []).append(name)
+    said = "; ".join(f"seed{'s' * (len(s) > 1)} {seed_ranges(s)}: {', '.join(names)}" for s, names in groups.items())
+    return f"{sum(map(len, seeds_by_name.values()))} runs of this matrix" + (f" ({said})" if said else "")
+
+
 def plot_figures(args):
     """Draw FIGURES_DIR/paper_FIG.png for every figure from the logs in OUT and print its two tables, then the paper's
     claims about the figures with their verdicts (claims.py), then what the runs cost (cost_table)."""
@@ -350,11 +371,11 @@ def plot_figures(args):
     runs, commits, scripts = load([args.out])
     # only the runs of this matrix (--seeds, --env-kwargs, --total-timesteps) that finished: one in progress,
     # interrupted or failed would cut its configuration's curves and final scores to its length
-    why, left_out, not_run = {}, [], 0
+    why, left_out, not_run = {}, [], {}
     for job in make_jobs(args):
         why[job.name, job.seed] = reason = unfinished(args.out, job)
         if reason == NO_RECORD and not os.path.exists(job_path(args.out, job, "log")):
-            not_run += 1  # neither record nor log
+            not_run.setdefault(job.name, []).append(job.seed)  # neither record nor log
         elif reason is not None:
             left_out.append(f"{job.name} seed {job.seed} ({reason})")
         elif job.seed not in runs.get(job.name, {}):
@@ -366,7 +387,7 @@ def plot_figures(args):
     runs = {name: {seed: r for seed, r in seeds.items() if why.get((name, seed), "") is None} for name, seeds in runs.items()}
     runs = {name: seeds for name, seeds in runs.items() if seeds}
     if left_out or not_run:
-        print(f"left out: {', '.join(left_out) or 'none'}; not run yet: {not_run} runs of this matrix\n")
+        print(f"left out: {', '.join(left_out) or 'none'}; not run yet: {not_run_yet(not_run)}\n")
     runs, misaligned = complete_runs(runs)  # a finished run whose log lost an evaluation line
     if misaligned:
         print("\n".join(misaligned) + "\n")

@@ -518,6 +518,14 @@ def test_a_run_tracked_on_wandb_is_finished_for_an_invocation_without_track_and_
     assert runner.unfinished(str(tmp_path), longer) == "other flags"  # a flag that shapes the result still counts
 
 
+def test_not_run_yet_groups_the_configurations_by_the_seeds_they_miss():
+    # the mid-band study: the four main configurations at seeds 21-30, the others at 21-23; --plot given 21-30
+    seeds = {"maddpg_gr": list(range(24, 31)), "de_maddpg": [30, 24, 25, 26, 27, 28, 29], "matd3": [30], "x": [1, 3, 4]}
+    said = paper.not_run_yet(seeds)
+    assert said == "18 runs of this matrix (seeds 24-30: maddpg_gr, de_maddpg; seed 30: matd3; seeds 1, 3-4: x)"
+    assert paper.not_run_yet({}) == "0 runs of this matrix"
+
+
 def test_paper_plot_names_each_run_it_leaves_out_and_why(tmp_path, capsys):
     names = paper.FIGURES["fig3"][1]
     synthetic_runs(tmp_path, names, seeds=(1, 2, 3, 4))
@@ -536,7 +544,8 @@ def test_paper_plot_names_each_run_it_leaves_out_and_why(tmp_path, capsys):
         assert f"{run} (no record: going, or killed)" in left_out
     assert "mh_maddpg seed 2 (failed or interrupted (exit -15))" in left_out and "maddpg seed 3 (log missing)" in left_out
     assert "mh_maddpg_no_marl seed 2 (damaged record)" in left_out
-    assert left_out.endswith("; not run yet: 4 runs of this matrix")  # seed 5
+    seed_5 = "seed 5: mh_maddpg, maddpg, mh_maddpg_no_selectivity, mh_maddpg_no_marl"
+    assert left_out.endswith(f"; not run yet: 4 runs of this matrix ({seed_5})")
     assert "| mh_maddpg | 2 |" in printed and "| maddpg | 2 |" in printed and "| mh_maddpg_no_marl | 2 |" in printed
     assert "git commit aaaaaaaaaaaa (9 runs)" in printed
     assert "\n9 finished runs, " in printed  # the cost table counts neither the run without its log nor the others
